@@ -26,6 +26,7 @@ __all__ = [
     "FREQUENCY",
     "INVERSE_LENGTH",
     "LENGTH",
+    "MMC_ENERGY",
     "SPEED",
     "TIME",
     "TURN_RATE",
@@ -67,6 +68,8 @@ INVERSE_LENGTH = Dimension(-1, 0, "inverse length")
 # k_d of the dissipative MMC law: E has units m^4 s^-2, so k_d * lambda * gamma * E is 1/s
 # only if k_d is m^-6 s^3 (the paper's mm^-6 s^3).
 DISSIPATION_GAIN = Dimension(-6, 3, "dissipation gain")
+# E(rho, gamma) = rho^2 (delta^2 - gamma^2) exp(-2 mu rho): m^4 s^-2
+MMC_ENERGY = Dimension(4, -2, "MMC conserved quantity")
 
 # unit symbol -> (factor to SI, length exponent, time exponent)
 _UNITS: dict[str, tuple[float, int, int]] = {
