@@ -1,0 +1,1 @@
+"""Analysis of recorded runs: closed forms, shape variables, metrics."""

@@ -1,0 +1,40 @@
+"""The explicit table of steering laws a scenario can name (``[law] name = "tva"``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from biosteer.laws.base import Law
+from biosteer.laws.tva import TVAParams, make_tva
+
+
+@dataclass(frozen=True)
+class LawSpec:
+    """A named law: its parameter dataclass, its factory and the dimensions it supports."""
+
+    name: str
+    params_cls: type
+    factory: Callable[[Any], Law]
+    dimensions: tuple[int, ...] = (2, 3)
+    description: str = ""
+    resolve: Callable[[Any, Any], Any] | None = None
+    """Optional ``resolve(params, initial_state) -> params`` for parameters defined by the
+    initial state (MMC's E_d defaults to E at t = 0); called once when a run is built."""
+
+
+LAWS: dict[str, LawSpec] = {
+    spec.name: spec
+    for spec in (
+        LawSpec("tva", TVAParams, make_tva, (2, 3), "Topological Velocity Alignment"),
+    )
+}
+
+
+def get_law(name: str) -> LawSpec:
+    """The law called ``name``; an unknown name is an error listing the known ones."""
+    if name not in LAWS:
+        known = ", ".join(sorted(LAWS))
+        raise ValueError(f"law.name: unknown law {name!r}; choose one of {known}")
+    return LAWS[name]

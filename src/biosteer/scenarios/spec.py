@@ -1,0 +1,267 @@
+"""Scenario files: the TOML schema of a run, validated on load.
+
+A scenario names a law and its parameters, the flock (dimension, number of agents, speeds,
+initial placement) and the time grid. Example::
+
+    name = "tva-flocking"
+    dimension = 2
+    n_agents = 8
+    duration = "40 s"
+    dt = "0.04 s"
+    seed = 7
+
+    [law]
+    name = "tva"
+    k = 3
+    mu = "1 Hz"
+
+    [speed]
+    value = "60 mm/s"
+
+    [initial]
+    placement = "box"
+    size = "1.5 m"
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from biosteer.config.errors import ConfigError
+from biosteer.config.loader import apply_overrides, load_dataclass, to_table
+from biosteer.laws.registry import LawSpec, get_law
+from biosteer.units import ANGLE, LENGTH, SPEED, TIME
+
+PLACEMENTS = ("box", "disc", "ball", "clusters", "explicit")
+HEADINGS = ("random", "aligned", "explicit", "outward")
+PROFILES = ("constant", "sinusoid", "table")
+
+
+@dataclass(frozen=True)
+class SpeedSpec:
+    """``[speed]``: constant (``value``: one speed or one per agent), ``sinusoid``
+    (``value`` is the mean; ``amplitude``, ``period``, ``phase`` = "zero" | "random") or
+    ``table`` (``times`` and one row of ``values`` per time, piecewise constant)."""
+
+    value: tuple[float, ...] | float = field(default=0.06, metadata={"unit": SPEED})
+    profile: str = field(default="constant", metadata={"choices": PROFILES})
+    amplitude: tuple[float, ...] | float = field(default=0.0, metadata={"unit": SPEED})
+    period: float = field(default=10.0, metadata={"unit": TIME})
+    phase: str = field(default="zero", metadata={"choices": ("zero", "random")})
+    times: tuple[float, ...] = field(default=(), metadata={"unit": TIME})
+    values: tuple[tuple[float, ...], ...] = field(default=(), metadata={"unit": SPEED})
+
+    def __post_init__(self) -> None:
+        values = self.value if isinstance(self.value, tuple) else (self.value,)
+        if any(not v > 0 for v in values):
+            raise ValueError(f"value: every speed must be > 0, got {self.value!r}")
+        if self.profile == "table" and not self.times:
+            raise ValueError("times: a table profile needs times and values")
+
+
+@dataclass(frozen=True)
+class InitialSpec:
+    """``[initial]``: where the agents start and where they point.
+
+    placement: box (side ``size``, corner at the origin), disc / ball (``radius``, centred at
+    the origin), clusters (``clusters`` groups of ``radius`` whose centres are ``separation``
+    apart on a circle), explicit (``positions``, metres unless ``length_unit`` says otherwise).
+    heading: random, aligned (``mean_heading`` plus uniform noise of half-width ``spread``),
+    outward (away from the centre), explicit (``headings`` in ``heading_unit``, 2D, or
+    ``tangents``, 3D). With clusters, ``cluster_headings`` (one per cluster, ``heading_unit``)
+    aligns each cluster.
+    """
+
+    placement: str = field(default="box", metadata={"choices": PLACEMENTS})
+    size: float = field(default=1.0, metadata={"unit": LENGTH})
+    radius: float = field(default=1.0, metadata={"unit": LENGTH})
+    clusters: int = 3
+    separation: float = field(default=2.0, metadata={"unit": LENGTH})
+    positions: tuple[tuple[float, ...], ...] = ()
+    length_unit: str = field(default="m", metadata={"choices": ("m", "mm", "cm")})
+    heading: str = field(default="random", metadata={"choices": HEADINGS})
+    mean_heading: float = field(default=0.0, metadata={"unit": ANGLE})
+    spread: float = field(default=0.0, metadata={"unit": ANGLE})
+    headings: tuple[float, ...] = ()
+    cluster_headings: tuple[float, ...] = ()
+    heading_unit: str = field(default="rad", metadata={"choices": ("rad", "deg")})
+    tangents: tuple[tuple[float, ...], ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in ("size", "radius", "separation"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)!r}")
+        if self.clusters < 1:
+            raise ValueError(f"clusters: must be >= 1, got {self.clusters}")
+        if self.placement == "explicit" and not self.positions:
+            raise ValueError("positions: placement = 'explicit' needs a list of positions")
+        if self.heading == "explicit" and not (self.headings or self.tangents):
+            raise ValueError("headings: heading = 'explicit' needs headings (2D) or tangents (3D)")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. Quantities are SI; ``law_table`` keeps the law's own table."""
+
+    name: str
+    law: str
+    law_params: Any
+    dimension: int = 2
+    n_agents: int = 8
+    duration: float = 40.0
+    dt: float = 0.04
+    record_every: int = 1
+    seed: int = 0
+    description: str = ""
+    speed: SpeedSpec = field(default_factory=SpeedSpec)
+    initial: InitialSpec = field(default_factory=InitialSpec)
+    testbed: Mapping[str, Any] | None = None
+
+    @property
+    def law_spec(self) -> LawSpec:
+        return get_law(self.law)
+
+    def to_table(self) -> dict[str, Any]:
+        """The scenario as a TOML-ready table, all quantities in SI."""
+        table: dict[str, Any] = {
+            "name": self.name,
+            "description": self.description,
+            "dimension": self.dimension,
+            "n_agents": self.n_agents,
+            "duration": self.duration,
+            "dt": self.dt,
+            "record_every": self.record_every,
+            "seed": self.seed,
+            "law": {"name": self.law, **to_table(self.law_params)},
+            "speed": to_table(self.speed),
+            "initial": to_table(self.initial),
+        }
+        if self.testbed is not None:
+            table["testbed"] = dict(self.testbed)
+        return table
+
+    def to_toml(self) -> str:
+        """TOML text that loads back into an equal scenario."""
+        return tomli_w.dumps(self.to_table())
+
+
+_TOP_KEYS = ("name", "description", "dimension", "n_agents", "duration", "dt", "record_every",
+             "seed", "law", "speed", "initial", "testbed")
+
+
+def load_law(table: Mapping[str, Any] | None, path: str = "law") -> tuple[LawSpec, Any]:
+    """A ``[law]`` table (``name`` plus that law's parameters) -> (spec, params)."""
+    if not isinstance(table, Mapping) or "name" not in table:
+        raise ConfigError(f"{path}.name: required key is missing (e.g. name = \"tva\")")
+    rest = {k: v for k, v in table.items() if k != "name"}
+    try:
+        spec = get_law(str(table["name"]))
+    except ValueError as err:
+        raise ConfigError(str(err).replace("law.", f"{path}.", 1)) from None
+    return spec, load_dataclass(spec.params_cls, rest, path)
+
+
+def scenario_from_table(table: Mapping[str, Any]) -> Scenario:
+    """Validate a whole scenario table (see the module docstring)."""
+    from biosteer.units import to_si
+
+    for key in table:
+        if key not in _TOP_KEYS:
+            raise ConfigError(f"{key}: unknown key; allowed keys: {', '.join(_TOP_KEYS)}")
+    spec, params = load_law(table.get("law"))
+
+    def number(key: str, default: Any, kind: type) -> Any:
+        value = table.get(key, default)
+        if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+            raise ConfigError(f"{key}: expected a whole number, got {value!r}")
+        return value
+
+    dimension = number("dimension", 2, int)
+    if dimension not in (2, 3):
+        raise ConfigError(f"dimension: must be 2 or 3, got {dimension}")
+    if dimension not in spec.dimensions:
+        dims = " or ".join(str(d) for d in spec.dimensions)
+        raise ConfigError(f"dimension: law {spec.name!r} runs in {dims} dimensions only")
+    n_agents = number("n_agents", 8, int)
+    if n_agents < 2:
+        raise ConfigError(f"n_agents: need at least 2 agents, got {n_agents}")
+    k_max = getattr(params, "k_max", None)
+    if k_max is not None and k_max > n_agents - 1:
+        raise ConfigError(
+            f"law.k: must be between 1 and n_agents - 1 = {n_agents - 1}, got {k_max}"
+        )
+    record_every = number("record_every", 1, int)
+    if record_every < 1:
+        raise ConfigError(f"record_every: must be >= 1, got {record_every}")
+    try:
+        duration = to_si(table.get("duration", 40.0), TIME, "duration")
+        dt = to_si(table.get("dt", 0.04), TIME, "dt")
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    if not dt > 0 or not duration > 0:
+        raise ConfigError("dt, duration: must be > 0")
+    testbed = table.get("testbed")
+    if testbed is not None and not isinstance(testbed, Mapping):
+        raise ConfigError("testbed: expected a table")
+    speed = load_dataclass(SpeedSpec, table.get("speed"), "speed")
+    initial = load_dataclass(InitialSpec, table.get("initial"), "initial")
+    per_agent = [("speed.value", speed.value), ("initial.positions", initial.positions),
+                 ("initial.headings", initial.headings), ("initial.tangents", initial.tangents)]
+    for where, value in per_agent:
+        if isinstance(value, tuple) and value and len(value) != n_agents:
+            raise ConfigError(f"{where}: expected {n_agents} entries (n_agents), got {len(value)}")
+    for where, rows in (("initial.positions", initial.positions),
+                        ("initial.tangents", initial.tangents)):
+        if any(len(r) != dimension for r in rows):
+            raise ConfigError(f"{where}: every entry needs {dimension} coordinates")
+    return Scenario(
+        name=str(table.get("name", "unnamed")),
+        description=str(table.get("description", "")),
+        law=spec.name,
+        law_params=params,
+        dimension=dimension,
+        n_agents=n_agents,
+        duration=duration,
+        dt=dt,
+        record_every=record_every,
+        seed=number("seed", 0, int),
+        speed=speed,
+        initial=initial,
+        testbed=dict(testbed) if testbed is not None else None,
+    )
+
+
+def read_table(source: str | Path) -> dict[str, Any]:
+    """The raw table of a built-in scenario name or a TOML file path."""
+    from biosteer.scenarios.registry import builtin_names, builtin_text
+
+    text_source = str(source)
+    if text_source in builtin_names():
+        return tomllib.loads(builtin_text(text_source))
+    path = Path(source)
+    if not path.exists():
+        known = ", ".join(builtin_names())
+        raise ConfigError(
+            f"scenario: {text_source!r} is neither a built-in scenario nor a file; "
+            f"built-ins: {known}"
+        )
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+
+
+def load_scenario(source: str | Path, overrides: Sequence[str] = ()) -> Scenario:
+    """Load a built-in scenario by name or a TOML file, with ``key=value`` overrides."""
+    return scenario_from_table(apply_overrides(read_table(source), overrides))
+
+
+def loads_scenario(text: str) -> Scenario:
+    """A scenario from TOML text (e.g. the ``scenario`` attribute of a saved result)."""
+    return scenario_from_table(tomllib.loads(text))
