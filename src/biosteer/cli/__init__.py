@@ -1,0 +1,19 @@
+"""The ``biosteer`` command line. Each command lives in its own module and is added here."""
+
+from __future__ import annotations
+
+import click
+
+from biosteer import __version__
+from biosteer.cli.run import plot_cmd, run_cmd, scenarios_cmd
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="biosteer")
+def main() -> None:
+    """Biomimetic steering laws: simulate, analyse, reproduce the paper, run robots."""
+
+
+main.add_command(run_cmd)
+main.add_command(scenarios_cmd)
+main.add_command(plot_cmd)

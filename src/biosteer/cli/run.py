@@ -1,0 +1,83 @@
+"""``biosteer run``, ``biosteer scenarios`` and ``biosteer plot``."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import click
+
+from biosteer.cli.common import console, progress_bar, summary_table, user_errors
+
+
+@click.command("run")
+@click.argument("scenario")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a scenario value, e.g. --set law.k=1 --set 'speed.value=\"80 mm/s\"'.")
+@click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output folder (default: results/<scenario name>).")
+@click.option("--no-figures", is_flag=True, help="Only write result.nc.")
+def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figures: bool) -> None:
+    """Run SCENARIO (a built-in name, see `biosteer scenarios`, or a TOML file).
+
+    Writes OUT/result.nc (NetCDF, labelled arrays), OUT/scenario.toml and paper-style figures
+    (trajectories with initial/final heading arrows and final-position dots, Theta(t)).
+    """
+    from biosteer.io.netcdf import save_result
+    from biosteer.scenarios.run import run_scenario
+    from biosteer.scenarios.spec import load_scenario
+    from biosteer.simulate.engine import n_steps_for
+    from biosteer.viz.trajectories import save_run_figures
+
+    with user_errors():
+        sc = load_scenario(scenario, overrides)
+        steps = n_steps_for(sc.duration, sc.dt)
+    folder = out if out is not None else Path("results") / sc.name
+    folder.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    with progress_bar(f"{sc.name}: {sc.n_agents} agents", steps) as update:
+        ds = run_scenario(sc, progress=update)
+    elapsed = time.perf_counter() - start
+    path = save_result(ds, folder / "result.nc")
+    (folder / "scenario.toml").write_text(sc.to_toml())
+    written = [] if no_figures else save_run_figures(ds, folder)
+    console.print(summary_table(ds, f"{sc.name} ({steps} steps in {elapsed:.2f} s)"))
+    for item in [path, *written]:
+        click.echo(str(item))
+
+
+@click.command("scenarios")
+@click.option("--show", metavar="NAME", default=None, help="Print the TOML of one scenario.")
+def scenarios_cmd(show: str | None) -> None:
+    """List the built-in scenarios (or print one with --show NAME)."""
+    from rich.table import Table
+
+    from biosteer.scenarios.registry import builtin_names, builtin_text
+    from biosteer.scenarios.spec import loads_scenario
+
+    if show is not None:
+        with user_errors():
+            click.echo(builtin_text(show).strip())
+        return
+    table = Table(title="built-in scenarios")
+    for column in ("name", "law", "agents", "dim", "description"):
+        table.add_column(column)
+    for name in builtin_names():
+        sc = loads_scenario(builtin_text(name))
+        table.add_row(name, sc.law, str(sc.n_agents), str(sc.dimension), sc.description)
+    console.print(table)
+
+
+@click.command("plot")
+@click.argument("result", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder for the figures (default: next to RESULT).")
+def plot_cmd(result: Path, out: Path | None) -> None:
+    """Redraw the figures of a saved RESULT (.nc)."""
+    from biosteer.io.netcdf import load_result
+    from biosteer.viz.trajectories import save_run_figures
+
+    with user_errors():
+        ds = load_result(result)
+    for item in save_run_figures(ds, out if out is not None else result.parent):
+        click.echo(str(item))

@@ -1,0 +1,86 @@
+"""Paper-style figures of a flock run: trajectories with heading arrows, and Theta(t)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from biosteer.viz.style import agent_colours, pyplot
+
+
+def plot_trajectories(ds: xr.Dataset, ax: Any = None, max_agents: int = 60,
+                      arrow_fraction: float = 0.06) -> Any:
+    """Trajectories in the x-y plane (metres): initial and final heading arrows, final dots.
+
+    Parameters
+    ----------
+    ds : a result Dataset (``position``, ``tangent``).
+    ax : matplotlib Axes to draw on (a new figure if None).
+    max_agents : draw at most this many agents (evenly chosen) so big flocks stay readable.
+    arrow_fraction : arrow length as a fraction of the plotted extent.
+    """
+    plt = pyplot()
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 5))
+    n = ds.sizes["agent"]
+    chosen = np.unique(np.linspace(0, n - 1, min(n, max_agents)).astype(int))
+    pos = ds["position"].values[:, chosen, :2]
+    tan = ds["tangent"].values[:, chosen, :2]
+    extent = float(np.ptp(pos.reshape(-1, 2), axis=0).max()) or 1.0
+    length = arrow_fraction * extent
+    colours = agent_colours(len(chosen))
+    for j, colour in enumerate(colours):
+        ax.plot(pos[:, j, 0], pos[:, j, 1], "-", color=colour, lw=1.0)
+        for k in (0, -1):
+            ax.annotate("", xy=pos[k, j] + length * tan[k, j], xytext=pos[k, j],
+                        arrowprops={"arrowstyle": "->", "color": colour, "lw": 1.2})
+        ax.plot(pos[-1, j, 0], pos[-1, j, 1], "o", color=colour, ms=4)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    title = str(ds.attrs.get("scenario_name", "trajectories"))
+    if ds.sizes.get("axis", 2) == 3:
+        title += " (x-y projection)"
+    ax.set_title(title)
+    return ax
+
+
+def plot_contrast(ds: xr.Dataset, ax: Any = None, closed_form: Any = None) -> Any:
+    """Theta(t) = sum_i Theta_i(t) against time (s); optional closed form overlaid."""
+    plt = pyplot()
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 3.5))
+    t = ds["time"].values
+    ax.plot(t, ds["flock_contrast"].values, "-", color="k", lw=1.5, label="simulation")
+    if closed_form is not None:
+        ax.plot(t, closed_form, "--", color="tab:red", lw=1.2, label="closed form")
+        ax.legend()
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(r"$\Theta(t)$")
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def save_run_figures(ds: xr.Dataset, out: str | Path) -> list[Path]:
+    """Write ``trajectories.png`` and, for contrast-recording laws, ``contrast.png``."""
+    plt = pyplot()
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    fig, ax = plt.subplots(figsize=(6, 5))
+    plot_trajectories(ds, ax)
+    fig.tight_layout()
+    written.append(folder / "trajectories.png")
+    fig.savefig(written[-1], dpi=120)
+    plt.close(fig)
+    if "flock_contrast" in ds:
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        plot_contrast(ds, ax)
+        fig.tight_layout()
+        written.append(folder / "contrast.png")
+        fig.savefig(written[-1], dpi=120)
+        plt.close(fig)
+    return written
