@@ -1,0 +1,171 @@
+"""DDS plumbing: Cyclone configuration, one participant per process, ROS 2 QoS profiles.
+
+Cyclone DDS reads its configuration (``CYCLONEDDS_URI``) when the first domain is created in a
+process, so ``configure`` must run before ``participant``; ``participant`` refuses a second,
+different configuration instead of silently keeping the first.
+
+Two configurations:
+
+- ``DdsConfig.loopback(domain_id)``: the loopback interface only, no multicast, unicast
+  discovery through 127.0.0.1. The default for tests, the virtual test-bed and the viewer: no
+  packet leaves the machine and tests on other domain ids never hear each other.
+- A lab configuration, e.g. ``DdsConfig(domain_id=0, interface="eth0",
+  peers=("192.168.1.10", "192.168.1.11"))``: the interface facing the robots; with peers listed,
+  discovery is unicast to them (for networks that drop multicast, e.g. Wi-Fi); with
+  ``allow_multicast=True`` and no peers, standard SPDP multicast discovery. The ROS 2 nodes on the
+  robots must use the same ``ROS_DOMAIN_ID`` (here ``domain_id``).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any
+from xml.sax.saxutils import quoteattr
+
+# DDS allows domain ids 0..232 with the default port mapping (7400 + 250 * id must fit in 16 bits).
+MAX_DOMAIN_ID = 232
+
+
+@dataclass(frozen=True)
+class DdsConfig:
+    """Where and how this process talks DDS.
+
+    Attributes
+    ----------
+    domain_id : int, 0..232, the ROS 2 ``ROS_DOMAIN_ID``.
+    interface : str, network interface name or address ("lo", "eth0", "192.168.1.5").
+    allow_multicast : bool, multicast discovery and data; False for loopback and most Wi-Fi.
+    peers : tuple of str, addresses contacted by unicast discovery.
+    max_participants : int, participant indices probed per machine (unicast discovery).
+    """
+
+    domain_id: int = 0
+    interface: str = "lo"
+    allow_multicast: bool = False
+    peers: tuple[str, ...] = ("127.0.0.1",)
+    max_participants: int = 32
+
+    def __post_init__(self) -> None:
+        if isinstance(self.domain_id, bool) or not isinstance(self.domain_id, int) or not (
+            0 <= self.domain_id <= MAX_DOMAIN_ID
+        ):
+            raise ValueError(
+                f"domain_id: must be a whole number in 0..{MAX_DOMAIN_ID}, got {self.domain_id!r}"
+            )
+        if not isinstance(self.interface, str) or not self.interface:
+            raise ValueError(f"interface: must be an interface name or address, got "
+                             f"{self.interface!r}")
+        if not self.allow_multicast and not self.peers:
+            raise ValueError("peers: without multicast at least one peer address is needed "
+                             "(e.g. '127.0.0.1'), or set allow_multicast = true")
+        if not 1 <= self.max_participants <= 120:
+            raise ValueError(f"max_participants: must be in 1..120, got {self.max_participants}")
+
+    @classmethod
+    def loopback(cls, domain_id: int = 0) -> DdsConfig:
+        """Loopback-only configuration on ``domain_id``."""
+        return cls(domain_id=domain_id)
+
+    def to_xml(self) -> str:
+        """The Cyclone DDS XML configuration (the value of ``CYCLONEDDS_URI``)."""
+        peers = "".join(f"<Peer Address={quoteattr(p)}/>" for p in self.peers)
+        multicast = "true" if self.allow_multicast else "false"
+        discovery = (
+            f"<ParticipantIndex>auto</ParticipantIndex>"
+            f"<MaxAutoParticipantIndex>{self.max_participants}</MaxAutoParticipantIndex>"
+        )
+        if peers:
+            discovery += f"<Peers>{peers}</Peers>"
+        return (
+            '<CycloneDDS xmlns="https://cdds.io/config"><Domain Id="any"><General>'
+            f"<Interfaces><NetworkInterface name={quoteattr(self.interface)}/></Interfaces>"
+            f"<AllowMulticast>{multicast}</AllowMulticast></General>"
+            f"<Discovery>{discovery}</Discovery></Domain></CycloneDDS>"
+        )
+
+    def environment(self) -> dict[str, str]:
+        """Environment variables giving a child process (or the ``cyclonedds`` CLI) this
+        configuration."""
+        return {"CYCLONEDDS_URI": self.to_xml(), "ROS_DOMAIN_ID": str(self.domain_id)}
+
+
+_active: DdsConfig | None = None
+_participant: Any = None
+
+
+def configure(config: DdsConfig) -> None:
+    """Make ``config`` this process's DDS configuration (sets ``CYCLONEDDS_URI``).
+
+    Raises
+    ------
+    RuntimeError
+        if a participant already exists with a different configuration.
+    """
+    global _active
+    if _participant is not None and _active != config:
+        raise RuntimeError(
+            "dds: a participant already exists with another configuration; configure DDS "
+            "before the first participant"
+        )
+    os.environ["CYCLONEDDS_URI"] = config.to_xml()
+    _active = config
+
+
+def participant(config: DdsConfig) -> Any:
+    """The process's ``DomainParticipant`` for ``config`` (created on first use)."""
+    global _participant
+    from cyclonedds.domain import DomainParticipant
+
+    configure(config)
+    if _participant is None:
+        _participant = DomainParticipant(config.domain_id)
+    return _participant
+
+
+def reliable_qos(depth: int = 10) -> Any:
+    """ROS 2 default QoS: reliable, keep-last ``depth`` (10), volatile."""
+    from cyclonedds.core import Policy, Qos
+    from cyclonedds.util import duration
+
+    return Qos(
+        Policy.Reliability.Reliable(duration(milliseconds=100)),
+        Policy.History.KeepLast(depth),
+        Policy.Durability.Volatile,
+    )
+
+
+def best_effort_qos(depth: int = 10) -> Any:
+    """Sensor-data QoS (motion-capture poses, sonar): best effort, keep-last ``depth``."""
+    from cyclonedds.core import Policy, Qos
+
+    return Qos(
+        Policy.Reliability.BestEffort,
+        Policy.History.KeepLast(depth),
+        Policy.Durability.Volatile,
+    )
+
+
+def writer(config: DdsConfig, ros_topic: str, msg_type: type, qos: Any) -> Any:
+    """A ``DataWriter`` of ``msg_type`` on the ROS 2 topic ``ros_topic``."""
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.topic import Topic
+
+    from biosteer.runtime.messages import dds_topic
+
+    dp = participant(config)
+    topic: Any = Topic(dp, dds_topic(ros_topic), msg_type, qos=qos)
+    return DataWriter(dp, topic, qos=qos)
+
+
+def reader(config: DdsConfig, ros_topic: str, msg_type: type, qos: Any) -> Any:
+    """A ``DataReader`` of ``msg_type`` on the ROS 2 topic ``ros_topic`` (poll with
+    ``take(N)``)."""
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+
+    from biosteer.runtime.messages import dds_topic
+
+    dp = participant(config)
+    topic: Any = Topic(dp, dds_topic(ros_topic), msg_type, qos=qos)
+    return DataReader(dp, topic, qos=qos)

@@ -1,0 +1,334 @@
+"""The LAB.toml schema: which robots, which topics, which law, how fast, how safe.
+
+One file describes a lab session; ``biosteer deploy`` and ``biosteer testbed`` read the same
+file, so the virtual test-bed speaks exactly the topics the controller expects::
+
+    name = "tva-flocking-loopback"
+    rate = "25 Hz"              # control rate
+    duration = "30 s"           # 0 or absent: run until stopped
+
+    [dds]                       # DdsConfig: domain_id, interface, allow_multicast, peers
+    domain_id = 42
+
+    [law]                       # any registered law and its parameters
+    name = "tva"
+    k = 3
+    mu = "1 Hz"
+
+    [controller]                # ControllerConfig: speed, turn_rate_max, sonar_trigger, ...
+    speed = "60 mm/s"
+
+    [limits]                    # SafetyLimits: max_speed, max_turn_rate, stale_periods
+    [arena]                     # Arena: x_min, x_max, y_min, y_max
+    [pose_source]               # PoseSourceSpec: kind = "ros2" | vicon | optitrack | ...
+    [estop]                     # topic of the std_msgs/Bool e-stop
+    [log]                       # MCAP log: path, flush_interval
+    [testbed]                   # TestbedSpec (only read by ``biosteer testbed``)
+
+    [[robots]]                  # RobotSpec, one table per robot, in array order
+    name = "p1"                 # topics default to /p1/pose, /p1/cmd_vel, /p1/sonar
+
+Every table is validated on load; unknown keys are errors naming the key and the allowed keys.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from biosteer.config.errors import ConfigError
+from biosteer.config.loader import apply_overrides, load_dataclass
+from biosteer.robots.controller import ControllerConfig
+from biosteer.runtime.dds import DdsConfig
+from biosteer.runtime.safety import Arena, SafetyLimits
+from biosteer.units import ANGLE, FREQUENCY, LENGTH, TIME, to_si
+
+MOCAP_KINDS = ("vicon", "optitrack", "qualisys", "vrpn")
+POSE_KINDS = ("ros2", *MOCAP_KINDS)
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """One robot and its ROS 2 topics (empty topic = the default under ``/<name>/``).
+
+    Attributes
+    ----------
+    name : str, robot name (also the default motion-capture rigid-body name).
+    pose_topic : geometry_msgs/PoseStamped in (default ``/<name>/pose``).
+    cmd_vel_topic : geometry_msgs/Twist out (default ``/<name>/cmd_vel``).
+    sonar_topic : sensor_msgs/Range in, ``frame_id = "<name>/sonar_<k>"`` (default
+        ``/<name>/sonar``).
+    rigid_body : motion-capture body name (default ``name``).
+    """
+
+    name: str
+    pose_topic: str = ""
+    cmd_vel_topic: str = ""
+    sonar_topic: str = ""
+    rigid_body: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.name or not self.name.replace("_", "").isalnum() or self.name[0].isdigit():
+            raise ValueError(f"name: must be a ROS 2 name (letters, digits, _; not starting "
+                             f"with a digit), got {self.name!r}")
+        for key in ("pose_topic", "cmd_vel_topic", "sonar_topic"):
+            value = getattr(self, key)
+            if value and not value.startswith("/"):
+                raise ValueError(f"{key}: must be an absolute ROS 2 topic like '/{value}', "
+                                 f"got {value!r}")
+
+    @property
+    def pose(self) -> str:
+        return self.pose_topic or f"/{self.name}/pose"
+
+    @property
+    def cmd_vel(self) -> str:
+        return self.cmd_vel_topic or f"/{self.name}/cmd_vel"
+
+    @property
+    def sonar(self) -> str:
+        return self.sonar_topic or f"/{self.name}/sonar"
+
+    @property
+    def body(self) -> str:
+        return self.rigid_body or self.name
+
+
+@dataclass(frozen=True)
+class PoseSourceSpec:
+    """Where poses come from.
+
+    Attributes
+    ----------
+    kind : "ros2" (PoseStamped topics) or a motion-capture system read directly through the
+        ``motioncapture`` package: vicon, optitrack, qualisys, vrpn.
+    hostname : str, the motion-capture server (not used for ros2).
+    timeout : s, a frame not delivered within it counts as a dropout (and the first frame must
+        arrive within ``10 * timeout``).
+    """
+
+    kind: str = field(default="ros2", metadata={"choices": POSE_KINDS})
+    hostname: str = ""
+    timeout: float = field(default=0.5, metadata={"unit": TIME})
+
+    def __post_init__(self) -> None:
+        if self.kind in MOCAP_KINDS and not self.hostname:
+            raise ValueError(f"hostname: required for the motion-capture source {self.kind!r}")
+        if not self.timeout > 0:
+            raise ValueError(f"timeout: must be > 0 s, got {self.timeout!r}")
+
+
+@dataclass(frozen=True)
+class EstopSpec:
+    """The e-stop: ``std_msgs/Bool`` on ``topic``; ``true`` stops every robot until ``false``."""
+
+    topic: str = "/estop"
+
+    def __post_init__(self) -> None:
+        if not self.topic.startswith("/"):
+            raise ValueError(f"topic: must be an absolute ROS 2 topic, got {self.topic!r}")
+
+
+@dataclass(frozen=True)
+class LogSpec:
+    """The MCAP log of ``deploy``: ``path`` ("" = no log), chunks flushed every
+    ``flush_interval`` s (what a crash can lose)."""
+
+    path: str = ""
+    flush_interval: float = field(default=0.5, metadata={"unit": TIME})
+
+    def __post_init__(self) -> None:
+        if not 0 < self.flush_interval <= 10:
+            raise ValueError(f"flush_interval: must be in (0, 10] s, got {self.flush_interval!r}")
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """Faults the virtual test-bed injects into its pose stream (for tests of the safety layer).
+
+    Attributes
+    ----------
+    drop : probability that a pose sample is dropped.
+    duplicate : probability that a sample is sent twice.
+    reorder : probability that a sample is held back and sent after the next one.
+    delay : s, extra latency drawn uniformly in [0, delay] per sample.
+    nan : probability that a sample carries NaN coordinates.
+    blackout : ((robot, start s, stop s), ...): no pose at all for that robot in the window.
+    """
+
+    drop: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    delay: float = field(default=0.0, metadata={"unit": TIME})
+    nan: float = 0.0
+    blackout: tuple[tuple[Any, ...], ...] = field(default=(),
+                                                  metadata={"unit_items": (None, TIME, TIME)})
+
+    def __post_init__(self) -> None:
+        for key in ("drop", "duplicate", "reorder", "nan"):
+            value = getattr(self, key)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{key}: must be a probability in [0, 1], got {value!r}")
+        if not self.delay >= 0:
+            raise ValueError(f"delay: must be >= 0 s, got {self.delay!r}")
+        for row in self.blackout:
+            if not (isinstance(row[0], str) and row[1] < row[2]):
+                raise ValueError(f"blackout: rows are [robot, start, stop] with start < stop, "
+                                 f"got {list(row)!r}")
+
+
+@dataclass(frozen=True)
+class TestbedSpec:
+    """The virtual test-bed process (``biosteer testbed``).
+
+    Attributes
+    ----------
+    backend : "kinematic" or "mujoco".
+    initial : scenario (built-in name or TOML path) whose initial state places the robots;
+        its ``n_agents`` must equal the number of robots.
+    pose_rate : Hz, motion-capture rate.
+    pose_noise : m, standard deviation of position noise; heading_noise : rad.
+    latency : s, capture-to-publish delay.
+    sonar_rate : Hz, rate of the sonar ring.
+    cmd_timeout : s, a robot whose last cmd_vel is older than this stops (driver watchdog).
+    seed : int, random seed of noise and faults.
+    predator : robot driven from the keyboard ("" = none).
+    faults : FaultSpec.
+    """
+
+    __test__ = False  # not a pytest test class
+
+    backend: str = field(default="kinematic", metadata={"choices": ("kinematic", "mujoco")})
+    initial: str = "tva-flocking"
+    pose_rate: float = field(default=100.0, metadata={"unit": FREQUENCY})
+    pose_noise: float = field(default=0.001, metadata={"unit": LENGTH})
+    heading_noise: float = field(default=0.002, metadata={"unit": ANGLE})
+    latency: float = field(default=0.005, metadata={"unit": TIME})
+    sonar_rate: float = field(default=10.0, metadata={"unit": FREQUENCY})
+    cmd_timeout: float = field(default=0.5, metadata={"unit": TIME})
+    seed: int = 0
+    predator: str = ""
+    faults: FaultSpec = field(default_factory=FaultSpec)
+
+    def __post_init__(self) -> None:
+        for key in ("pose_rate", "sonar_rate", "cmd_timeout"):
+            if not getattr(self, key) > 0:
+                raise ValueError(f"{key}: must be > 0, got {getattr(self, key)!r}")
+        for key in ("pose_noise", "heading_noise", "latency"):
+            if not getattr(self, key) >= 0:
+                raise ValueError(f"{key}: must be >= 0, got {getattr(self, key)!r}")
+
+
+@dataclass(frozen=True)
+class Lab:
+    """A validated LAB.toml (see the module docstring)."""
+
+    name: str
+    robots: tuple[RobotSpec, ...]
+    law_name: str
+    law_params: Any
+    rate: float = 25.0
+    duration: float = 0.0
+    dds: DdsConfig = field(default_factory=DdsConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    limits: SafetyLimits = field(default_factory=SafetyLimits)
+    arena: Arena = field(default_factory=Arena)
+    pose_source: PoseSourceSpec = field(default_factory=PoseSourceSpec)
+    estop: EstopSpec = field(default_factory=EstopSpec)
+    log: LogSpec = field(default_factory=LogSpec)
+    testbed: TestbedSpec = field(default_factory=TestbedSpec)
+    text: str = ""
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(r.name for r in self.robots)
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate
+
+    def build_law(self) -> Any:
+        """The law (``AgentState -> Controls``) named in ``[law]``."""
+        from biosteer.laws.registry import get_law
+
+        return get_law(self.law_name).factory(self.law_params)
+
+
+_TOP_KEYS = ("name", "rate", "duration", "dds", "law", "controller", "limits", "arena",
+             "pose_source", "estop", "log", "testbed", "robots")
+
+
+def lab_from_table(table: Mapping[str, Any], text: str = "") -> Lab:
+    """Validate a LAB table; errors are ``ConfigError`` naming the dotted key."""
+    from biosteer.scenarios.spec import load_law
+
+    for key in table:
+        if key not in _TOP_KEYS:
+            raise ConfigError(f"{key}: unknown key; allowed keys: {', '.join(_TOP_KEYS)}")
+    raw_robots = table.get("robots")
+    if not isinstance(raw_robots, list) or len(raw_robots) < 2:
+        raise ConfigError("robots: need at least two [[robots]] tables")
+    robots = tuple(load_dataclass(RobotSpec, r, f"robots[{i}]") for i, r in enumerate(raw_robots))
+    names = [r.name for r in robots]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"robots: names must be unique, got {names}")
+    spec, params = load_law(table.get("law"))
+    if 2 not in spec.dimensions:
+        raise ConfigError(f"law.name: {spec.name!r} has no planar form")
+    k_max = getattr(params, "k_max", None)
+    if k_max is not None and k_max > len(robots) - 1:
+        raise ConfigError(f"law.k: must be between 1 and n_robots - 1 = {len(robots) - 1}, "
+                          f"got {k_max}")
+    try:
+        rate = to_si(table.get("rate", 25.0), FREQUENCY, "rate")
+        duration = to_si(table.get("duration", 0.0), TIME, "duration")
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    if not 0 < rate <= 1000:
+        raise ConfigError(f"rate: must be in (0, 1000] Hz, got {rate}")
+    if duration < 0:
+        raise ConfigError(f"duration: must be >= 0 s (0 = until stopped), got {duration}")
+    dds_table = dict(table.get("dds") or {})
+    if "peers" in dds_table:
+        dds_table["peers"] = tuple(dds_table["peers"])
+    testbed = load_dataclass(TestbedSpec, table.get("testbed"), "testbed")
+    for row in testbed.faults.blackout:
+        if row[0] not in names:
+            raise ConfigError(f"testbed.faults.blackout: unknown robot {row[0]!r}; robots: "
+                              f"{', '.join(names)}")
+    if testbed.predator and testbed.predator not in names:
+        raise ConfigError(f"testbed.predator: unknown robot {testbed.predator!r}; robots: "
+                          f"{', '.join(names)}")
+    return Lab(
+        name=str(table.get("name", "lab")),
+        robots=robots,
+        law_name=spec.name,
+        law_params=params,
+        rate=rate,
+        duration=duration,
+        dds=load_dataclass(DdsConfig, dds_table, "dds"),
+        controller=load_dataclass(ControllerConfig, table.get("controller"), "controller"),
+        limits=load_dataclass(SafetyLimits, table.get("limits"), "limits"),
+        arena=load_dataclass(Arena, table.get("arena"), "arena"),
+        pose_source=load_dataclass(PoseSourceSpec, table.get("pose_source"), "pose_source"),
+        estop=load_dataclass(EstopSpec, table.get("estop"), "estop"),
+        log=load_dataclass(LogSpec, table.get("log"), "log"),
+        testbed=testbed,
+        text=text,
+    )
+
+
+def load_lab(path: str | Path, overrides: Sequence[str] = ()) -> Lab:
+    """Read and validate a LAB.toml file, with ``key=value`` overrides (``dds.domain_id=7``)."""
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"lab: no such file {str(p)!r}")
+    text = p.read_text()
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{p}: not valid TOML: {err}") from None
+    return lab_from_table(apply_overrides(table, overrides), text)
