@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from biosteer.laws.base import Law
+from biosteer.laws.mmc import MMCParams, make_mmc, resolve_energy_target
 from biosteer.laws.tva import TVAParams, make_tva
 
 
@@ -28,6 +29,8 @@ LAWS: dict[str, LawSpec] = {
     spec.name: spec
     for spec in (
         LawSpec("tva", TVAParams, make_tva, (2, 3), "Topological Velocity Alignment"),
+        LawSpec("mmc", MMCParams, make_mmc, (2,), "Mutual Motion Camouflage",
+                resolve_energy_target),
     )
 }
 

@@ -29,7 +29,10 @@ def _load_builtins() -> None:
     if _loaded:
         return
     _loaded = True
-    from biosteer.scenarios import tva  # noqa: F401
+    from biosteer.scenarios import (  # noqa: F401
+        mmc,
+        tva,
+    )
 
 
 def builtin_names() -> list[str]:
