@@ -1,0 +1,58 @@
+"""The command line end to end in a temporary folder."""
+
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from biosteer.cli import main
+from biosteer.io import load_result
+
+
+def test_run_writes_result_and_figures_then_plot_redraws(tmp_path: Path):
+    runner = CliRunner()
+    out = tmp_path / "flock"
+    res = runner.invoke(main, ["run", "tva-flocking", "--set", "duration=8.0", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    for name in ("result.nc", "scenario.toml", "trajectories.png", "contrast.png"):
+        assert (out / name).stat().st_size > 0, name
+    ds = load_result(out / "result.nc")
+    assert float(ds.time[-1]) == pytest.approx(8.0)
+    assert "Theta" in res.output and "groups" in res.output
+    (out / "trajectories.png").unlink()
+    res = runner.invoke(main, ["plot", str(out / "result.nc")])
+    assert res.exit_code == 0, res.output
+    assert (out / "trajectories.png").exists()
+    # a saved scenario file runs again and gives the same result
+    res = runner.invoke(main, ["run", str(out / "scenario.toml"), "--out", str(tmp_path / "b"),
+                               "--no-figures"])
+    assert res.exit_code == 0, res.output
+    again = load_result(tmp_path / "b" / "result.nc")
+    assert (again["position"].values == ds["position"].values).all()
+
+
+def test_scenarios_lists_the_registry():
+    res = CliRunner().invoke(main, ["scenarios"])
+    assert res.exit_code == 0
+    for name in ("tva-flocking", "tva-splitting", "tva-two-agent", "tva-heterogeneous", "tva-3d"):
+        assert name in res.output
+    res = CliRunner().invoke(main, ["scenarios", "--show", "tva-splitting"])
+    assert "k = 1" in res.output
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [(["run", "tva-flocking", "--set", "law.k=8"], "law.k: must be between 1 and"),
+     (["run", "tva-flocking", "--set", "law.mu=1 m"], "law.mu: '1 m' is not a frequency"),
+     (["run", "nope"], "neither a built-in scenario nor a file")],
+)
+def test_bad_input_exits_2_with_a_message(args, message, tmp_path):
+    res = CliRunner().invoke(main, [*args, "--out", str(tmp_path)])
+    assert res.exit_code == 2
+    assert message in res.output
+
+
+@pytest.mark.parametrize("command", [[], ["run"], ["scenarios"], ["plot"]])
+def test_help_everywhere(command):
+    res = CliRunner().invoke(main, [*command, "--help"])
+    assert res.exit_code == 0 and "Usage" in res.output
