@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from biosteer import __version__
+from biosteer.cli.mmc import mmc_ideal_cmd
 from biosteer.cli.run import plot_cmd, run_cmd, scenarios_cmd
 
 
@@ -17,3 +18,4 @@ def main() -> None:
 main.add_command(run_cmd)
 main.add_command(scenarios_cmd)
 main.add_command(plot_cmd)
+main.add_command(mmc_ideal_cmd)

@@ -1,0 +1,59 @@
+"""``biosteer mmc-ideal RESULT.nc``: the ideal MMC trajectory of a recorded run, and figures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from biosteer.cli.common import console, user_errors
+
+
+@click.command("mmc-ideal")
+@click.argument("result", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder for the ideal and the figures (default: next to RESULT).")
+@click.option("--mu", default=None, metavar="QUANTITY",
+              help="MMC gain, e.g. '0.001 /mm' (default: from the result's scenario).")
+@click.option("--cell-size", default="100 mm", show_default=True, metavar="QUANTITY",
+              help="Side of an occupancy-grid cell for the coverage figure.")
+@click.option("--max-step", default="10 ms", show_default=True, metavar="QUANTITY",
+              help="Largest sub-step of the ideal's reduced integration.")
+def mmc_ideal_cmd(result: Path, out: Path | None, mu: str | None, cell_size: str,
+                  max_step: str) -> None:
+    """Compute the ideal MMC trajectory of RESULT (a two-agent run) and draw the six panels.
+
+    Writes OUT/<name>_ideal.nc, OUT/<name>_panels.png (trajectories, phase plot, curvature,
+    error, % error of E) and OUT/<name>_coverage.png, and prints the largest error of each
+    agent, the mean |% error| of E and its final cumulative average.
+    """
+    from rich.table import Table
+
+    from biosteer.analysis.mmc_ideal import ideal_for
+    from biosteer.analysis.mmc_metrics import comparison_summary
+    from biosteer.io.netcdf import load_result, save_result
+    from biosteer.units import INVERSE_LENGTH, LENGTH, TIME, to_si
+    from biosteer.viz.mmc import save_mmc_figures
+
+    with user_errors():
+        run = load_result(result)
+        gain = None if mu is None else to_si(mu, INVERSE_LENGTH, "--mu")
+        cell = to_si(cell_size, LENGTH, "--cell-size")
+        step = to_si(max_step, TIME, "--max-step")
+        ideal = ideal_for(run, gain, max_step=step)
+        summary = comparison_summary(run, ideal)
+    folder = out if out is not None else result.parent
+    stem = result.stem
+    written = [save_result(ideal, folder / f"{stem}_ideal.nc"),
+               *save_mmc_figures(run, ideal, folder, stem, cell)]
+    table = Table(title=f"{stem}: run vs ideal MMC (mu = {ideal.attrs['mu']:g} /m)")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    table.add_row("max error, agent 1 (mm)", f"{1e3 * summary['max_error_agent_0']:.2f}")
+    table.add_row("max error, agent 2 (mm)", f"{1e3 * summary['max_error_agent_1']:.2f}")
+    table.add_row("mean |error of E| (%)", f"{summary['mean_abs_energy_percent_error']:.4f}")
+    table.add_row("final cumulative average error of E (%)",
+                  f"{summary['final_cumulative_energy_percent_error']:.4f}")
+    console.print(table)
+    for item in written:
+        click.echo(str(item))
