@@ -165,7 +165,8 @@ class Tick(IdlStruct, typename="biosteer_msgs::msg::dds_::Tick_"):
     forward_speed, turn_rate : (n,) m/s, rad/s: commands sent (after the safety layer).
     contrast : (n,) Theta_i; flock_contrast : Theta(t); polarization : |mean x_i|.
     group : (n,) group labels; n_groups, k_used : ints.
-    compute_time, jitter, pose_age_max : s.
+    compute_time : s, the law's compute time; lateness : s, tick start minus its deadline
+        (the jitter); pose_age : (n,) s, tick start minus each pose's capture time.
     """
 
     stamp: Time = field(default_factory=Time)
@@ -184,8 +185,8 @@ class Tick(IdlStruct, typename="biosteer_msgs::msg::dds_::Tick_"):
     n_groups: int32 = 0
     k_used: int32 = 0
     compute_time: float64 = 0.0
-    jitter: float64 = 0.0
-    pose_age_max: float64 = 0.0
+    lateness: float64 = 0.0
+    pose_age: sequence[float64] = field(default_factory=list)
 
 
 def yaw_quaternion(heading: float) -> "Quaternion":
@@ -232,7 +233,7 @@ def _definitions() -> dict[str, str]:
             "float64[] heading\nfloat64[] pose_stamp\nuint8[] pose_valid\n"
             "float64[] forward_speed\nfloat64[] turn_rate\nfloat64[] contrast\n"
             "float64 flock_contrast\nfloat64 polarization\nint32[] group\nint32 n_groups\n"
-            "int32 k_used\nfloat64 compute_time\nfloat64 jitter\nfloat64 pose_age_max\n",
+            "int32 k_used\nfloat64 compute_time\nfloat64 lateness\nfloat64[] pose_age\n",
             ("builtin_interfaces/Time", time)),
     }
 
