@@ -19,6 +19,8 @@ def scenario(name: str) -> Callable[[Callable[[], str]], Callable[[], str]]:
         if name in _REGISTRY and _REGISTRY[name] is not fn:
             raise ValueError(f"scenario {name!r} is registered twice")
         _REGISTRY[name] = fn
+        if not fn.__doc__:
+            fn.__doc__ = f"The TOML text of the built-in scenario {name!r}."
         return fn
 
     return register
