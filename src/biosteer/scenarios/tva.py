@@ -124,7 +124,7 @@ name = "tva-3d"
 description = "200 agents in a ball, K = 7, three-dimensional TVA"
 dimension = 3
 n_agents = 200
-duration = "20 s"
+duration = "40 s"
 dt = "0.04 s"
 record_every = 5
 seed = 5

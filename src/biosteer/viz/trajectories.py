@@ -48,6 +48,25 @@ def plot_trajectories(ds: xr.Dataset, ax: Any = None, max_agents: int = 60,
     return ax
 
 
+def plot_trajectories_3d(ds: xr.Dataset, max_agents: int = 60) -> Any:
+    """A 3D view of a 3D run's trajectories (metres) with final-position dots; returns the
+    figure."""
+    plt = pyplot()
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    n = ds.sizes["agent"]
+    chosen = np.unique(np.linspace(0, n - 1, min(n, max_agents)).astype(int))
+    pos = ds["position"].values[:, chosen]
+    for j, colour in enumerate(agent_colours(len(chosen))):
+        ax.plot(pos[:, j, 0], pos[:, j, 1], pos[:, j, 2], "-", color=colour, lw=0.8)
+        ax.scatter(*pos[-1, j], color=colour, s=8)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(str(ds.attrs.get("scenario_name", "trajectories")))
+    return fig
+
+
 def plot_contrast(ds: xr.Dataset, ax: Any = None, closed_form: Any = None) -> Any:
     """Theta(t) = sum_i Theta_i(t) against time (s); optional closed form overlaid."""
     plt = pyplot()
@@ -76,6 +95,11 @@ def save_run_figures(ds: xr.Dataset, out: str | Path) -> list[Path]:
     written.append(folder / "trajectories.png")
     fig.savefig(written[-1], dpi=120)
     plt.close(fig)
+    if ds.sizes.get("axis", 2) == 3:
+        fig = plot_trajectories_3d(ds)
+        written.append(folder / "trajectories_3d.png")
+        fig.savefig(written[-1], dpi=120)
+        plt.close(fig)
     if "flock_contrast" in ds:
         fig, ax = plt.subplots(figsize=(6, 3.5))
         plot_contrast(ds, ax)
