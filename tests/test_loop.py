@@ -169,3 +169,18 @@ def test_duration_must_be_a_whole_number_of_periods():
     with pytest.raises(ValueError, match="duration"):
         run_control_loop(IdealUnicycles(*flock(2)), make_tva(TVAParams(k=1)),
                          ControllerConfig(), rate_hz=25.0, duration=1.01)
+
+
+def test_time_varying_speeds_match_the_simulation():
+    from biosteer.simulate.speed import SinusoidSpeed
+
+    position, heading = flock(4, seed=3)
+    law = make_tva(TVAParams(k=2))
+    profile = SinusoidSpeed(np.full(4, 0.06), np.full(4, 0.02), 4.0, np.arange(4.0))
+    cfg = ControllerConfig(turn_rate_max=1e3, sonar_avoid=False)
+    ds = run_control_loop(IdealUnicycles(position, heading), law, cfg, duration=2.0,
+                          speed=profile)
+    sim = simulate(law, AgentState(position, frames_from_headings(heading), profile(0.0)),
+                   dt=0.04, steps=50, speed=profile)
+    np.testing.assert_allclose(ds["speed"].values, sim["speed"].values, atol=1e-15)
+    np.testing.assert_allclose(ds["position"].values, sim["position"].values, atol=1e-12)

@@ -125,7 +125,8 @@ def sonar_override(
 
 
 def control_step(
-    law: Law, poses: PoseBatch, ranges: FloatArray, config: ControllerConfig, t: float
+    law: Law, poses: PoseBatch, ranges: FloatArray, config: ControllerConfig, t: float,
+    speed: FloatArray | None = None,
 ) -> tuple[Command, dict[str, Diagnostic]]:
     """Compute every robot's command from the latest poses and sonar ranges.
 
@@ -137,6 +138,8 @@ def control_step(
     ranges : (n, n_sonar) float, m, or an empty array when the backend has no sonars.
     config : ControllerConfig.
     t : float, s, time since the start of the run (the law's clock, e.g. for a K schedule).
+    speed : (n,) float, m/s, optional: this tick's forward speeds (time-varying speed
+        profiles); default ``config.speed``.
 
     Returns
     -------
@@ -152,7 +155,9 @@ def control_step(
         bad = sorted(set(np.nonzero(~np.isfinite(heading))[0].tolist())
                      | set(np.nonzero(~np.all(np.isfinite(position), axis=1))[0].tolist()))
         raise ValueError(f"poses: robots {bad} have no finite pose")
-    speed = config.speeds(n)
+    speed = config.speeds(n) if speed is None else np.asarray(speed, dtype=float)
+    if speed.shape != (n,) or not np.all(speed > 0):
+        raise ValueError(f"speed: expected {n} speeds > 0 m/s, got {speed!r}")
     state = AgentState(position, frames_from_headings(heading), speed, float(t))
     controls = law(state)
     if controls.curvature.shape != (n, 1):

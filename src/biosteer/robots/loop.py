@@ -107,6 +107,7 @@ def run_control_loop(
     should_stop: Callable[[], bool] | None = None,
     start_timeout: float = 5.0,
     attrs: Mapping[str, Any] | None = None,
+    speed: Callable[[float], FloatArray] | None = None,
 ) -> xr.Dataset:
     """Drive ``backend`` with ``law`` at ``rate_hz`` for ``duration`` seconds.
 
@@ -121,6 +122,8 @@ def run_control_loop(
     should_stop : checked before each tick; True ends the run early (the result is trimmed).
     start_timeout : float, s on the backend's clock to wait for every robot's first pose.
     attrs : extra Dataset attributes (the scenario's TOML, the backend's name, ...).
+    speed : ``t -> (n,)`` m/s, optional time-varying forward speeds (sampled at each tick,
+        held over it); default ``config.speed``.
 
     Returns
     -------
@@ -159,7 +162,8 @@ def run_control_loop(
         ranges = np.asarray(backend.read_ranges(), dtype=float)
         t = k * period
         tic = _time.perf_counter()
-        command, diagnostics = control_step(law, poses, ranges, config, t)
+        nu = None if speed is None else speed(t)
+        command, diagnostics = control_step(law, poses, ranges, config, t, nu)
         compute = _time.perf_counter() - tic
         backend.send(command)
         _record(recorder, slot, poses, command, diagnostics, t, clock, compute, lateness)

@@ -162,7 +162,7 @@ class TestbedConfig:
     backend : "kinematic" or "mujoco".
     rate_hz : Hz, control-loop rate (25, paper section 5).
     physics_dt : s, the kinematic backend's integration step; must divide ``1 / rate_hz``
-        (4 ms). The MuJoCo backend uses ``mujoco.timestep``.
+        (8 ms). The MuJoCo backend uses ``mujoco.timestep``.
     actuation_latency : s, from ``send`` to the wheels' new set-points (30 ms: a WiFi hop and
         one ARIA command cycle).
     arena : (width, height) m, inner size of the walled arena (8 m x 8 m).
@@ -180,7 +180,7 @@ class TestbedConfig:
 
     backend: str = field(default="kinematic", metadata={"choices": BACKENDS})
     rate_hz: float = field(default=25.0, metadata={"unit": FREQUENCY})
-    physics_dt: float = field(default=0.004, metadata={"unit": TIME})
+    physics_dt: float = field(default=0.008, metadata={"unit": TIME})
     actuation_latency: float = field(default=0.030, metadata={"unit": TIME})
     arena: tuple[float, float] = field(default=(8.0, 8.0), metadata={"unit": LENGTH})
     arena_centre: tuple[float, float] | None = field(default=None, metadata={"unit": LENGTH})
