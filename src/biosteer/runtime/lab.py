@@ -44,7 +44,7 @@ from biosteer.config.loader import apply_overrides, load_dataclass
 from biosteer.robots.controller import ControllerConfig
 from biosteer.runtime.dds import DdsConfig
 from biosteer.runtime.safety import Arena, SafetyLimits
-from biosteer.units import ANGLE, FREQUENCY, LENGTH, TIME, to_si
+from biosteer.units import FREQUENCY, TIME, to_si
 
 MOCAP_KINDS = ("vicon", "optitrack", "qualisys", "vrpn")
 POSE_KINDS = ("ros2", *MOCAP_KINDS)
@@ -186,40 +186,50 @@ class TestbedSpec:
 
     Attributes
     ----------
-    backend : "kinematic" or "mujoco".
-    initial : scenario (built-in name or TOML path) whose initial state places the robots;
-        its ``n_agents`` must equal the number of robots.
-    pose_rate : Hz, motion-capture rate.
-    pose_noise : m, standard deviation of position noise; heading_noise : rad.
-    latency : s, capture-to-publish delay.
-    sonar_rate : Hz, rate of the sonar ring.
+    initial : scenario (built-in name or TOML path) whose initial state places the robots
+        (its ``n_agents`` is set to the number of robots).
+    pose_rate : Hz, motion-capture rate: the simulation steps and poses are published at it
+        (it overrides ``sim.rate_hz`` and ``sim.mocap.rate_hz``).
+    sonar_rate : Hz, rate of the sonar ring (a whole divisor of ``pose_rate`` is used).
     cmd_timeout : s, a robot whose last cmd_vel is older than this stops (driver watchdog).
-    seed : int, random seed of noise and faults.
-    predator : robot driven from the keyboard ("" = none).
-    faults : FaultSpec.
+    seed : int, random seed of the simulation's noise and of the injected faults.
+    faults : FaultSpec, faults injected into the published pose stream.
+    sim : the simulated robots, a ``biosteer.testbed`` ``[testbed]`` table: backend
+        ("kinematic" or "mujoco"), actuation_latency, arena, mocap noise / latency / dropouts,
+        sonar noise, predator, ...
     """
 
     __test__ = False  # not a pytest test class
 
-    backend: str = field(default="kinematic", metadata={"choices": ("kinematic", "mujoco")})
     initial: str = "tva-flocking"
     pose_rate: float = field(default=100.0, metadata={"unit": FREQUENCY})
-    pose_noise: float = field(default=0.001, metadata={"unit": LENGTH})
-    heading_noise: float = field(default=0.002, metadata={"unit": ANGLE})
-    latency: float = field(default=0.005, metadata={"unit": TIME})
     sonar_rate: float = field(default=10.0, metadata={"unit": FREQUENCY})
     cmd_timeout: float = field(default=0.5, metadata={"unit": TIME})
     seed: int = 0
-    predator: str = ""
     faults: FaultSpec = field(default_factory=FaultSpec)
+    sim: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for key in ("pose_rate", "sonar_rate", "cmd_timeout"):
             if not getattr(self, key) > 0:
                 raise ValueError(f"{key}: must be > 0, got {getattr(self, key)!r}")
-        for key in ("pose_noise", "heading_noise", "latency"):
-            if not getattr(self, key) >= 0:
-                raise ValueError(f"{key}: must be >= 0, got {getattr(self, key)!r}")
+        if self.sonar_rate > self.pose_rate:
+            raise ValueError(f"sonar_rate: must not exceed pose_rate = {self.pose_rate:g} Hz, "
+                             f"got {self.sonar_rate:g}")
+        if not isinstance(self.sim, Mapping):
+            raise ValueError("sim: expected a table")
+
+    def sim_config(self) -> Any:
+        """The ``TestbedConfig`` of the simulated robots (rates set to ``pose_rate``)."""
+        from biosteer.testbed.config import testbed_config
+
+        table = dict(self.sim)
+        table["rate_hz"] = self.pose_rate
+        period = 1.0 / self.pose_rate
+        # the simulation's own default step (4 ms) need not divide the mocap period
+        table.setdefault("physics_dt", period / max(1, round(period / 0.004)))
+        table["mocap"] = {**dict(table.get("mocap") or {}), "rate_hz": self.pose_rate}
+        return testbed_config(table, "testbed.sim")
 
 
 @dataclass(frozen=True)
@@ -299,9 +309,8 @@ def lab_from_table(table: Mapping[str, Any], text: str = "") -> Lab:
         if row[0] not in names:
             raise ConfigError(f"testbed.faults.blackout: unknown robot {row[0]!r}; robots: "
                               f"{', '.join(names)}")
-    if testbed.predator and testbed.predator not in names:
-        raise ConfigError(f"testbed.predator: unknown robot {testbed.predator!r}; robots: "
-                          f"{', '.join(names)}")
+    if "testbed" in table:
+        testbed.sim_config()  # validate the simulation table now, with its path
     return Lab(
         name=str(table.get("name", "lab")),
         robots=robots,

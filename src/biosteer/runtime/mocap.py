@@ -198,9 +198,9 @@ class MovingMocap:
         """Positions (n, 2) m and headings (n,) rad at ``t`` s after creation."""
         phase = self.speed * t / self.radius + np.arange(len(self.names))
         pos = self.centres + self.radius * np.column_stack([np.cos(phase), np.sin(phase)])
-        return pos, phase + 0.5 * math.pi
+        return pos, np.asarray(phase + 0.5 * math.pi, dtype=float)
 
-    def waitForNextFrame(self) -> None:  # noqa: N802 - the motioncapture API
+    def waitForNextFrame(self) -> None:  # the motioncapture API spelling
         self._frame += 1
         due = self._t0 + self._frame / self.rate
         left = due - time.monotonic()

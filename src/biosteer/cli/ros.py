@@ -1,0 +1,139 @@
+"""``biosteer deploy``, ``biosteer testbed`` and ``biosteer log2nc``: robots over ROS 2."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import click
+
+from biosteer.cli.common import user_errors
+
+_SET = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+                    help="Override a LAB.toml value, e.g. --set dds.domain_id=7.")
+_VIEW = click.option("--view", is_flag=True,
+                     help="Serve the live Rerun web viewer on 127.0.0.1 and print its URL.")
+_RRD = click.option("--rrd", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                    help="Also record the viewer stream to this .rrd file.")
+
+
+def _viewer(names: Any, view: bool, rrd: Path | None) -> Any:
+    if not view and rrd is None:
+        return None
+    from biosteer.runtime.viewer import RerunViewer
+
+    viewer = RerunViewer(names, serve=view, rrd=rrd)
+    if view:
+        click.echo(f"viewer: {viewer.url}", err=True)
+    return viewer
+
+
+@click.command("deploy")
+@click.argument("lab", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@_SET
+@click.option("--duration", type=float, default=None, help="Seconds to run (default: the lab's).")
+@click.option("--log", "log_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="MCAP log of every tick (default: [log] path of the lab file).")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also save the run as a NetCDF results file.")
+@_VIEW
+@_RRD
+def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: float | None,
+               log_path: Path | None, out: Path | None, view: bool, rrd: Path | None) -> None:
+    """Run the law of LAB (a LAB.toml) on its robots over ROS 2 / DDS.
+
+    Every robot gets a zero command when the run ends, on Ctrl-C, SIGTERM or any error.
+    Exit code 3: every pose was lost (e.g. the motion capture or test-bed died).
+    """
+    from biosteer.runtime.deploy import LostPoses, TimingSummary, deploy
+    from biosteer.runtime.lab import load_lab
+    from biosteer.runtime.safety import Shutdown
+
+    with user_errors():
+        spec = load_lab(lab, overrides)
+    viewer = _viewer(spec.names, view, rrd)
+    try:
+        ds = deploy(spec, duration=duration, log_path=log_path, viewer=viewer)
+    except LostPoses as err:
+        click.echo(f"deploy: {err}", err=True)
+        sys.exit(3)
+    except Shutdown as err:
+        click.echo(f"deploy: {err}; every robot stopped", err=True)
+        sys.exit(130 if err.signum == signal.SIGINT else 143)
+    except RuntimeError as err:
+        raise click.ClickException(str(err)) from None
+    finally:
+        if viewer is not None:
+            viewer.close(keep_serving=False)
+    for line in TimingSummary.of(ds).lines():
+        click.echo(line)
+    click.echo(f"final Theta {float(ds['flock_contrast'].values[-1]):.4g}, "
+               f"groups {int(ds['n_groups'].values[-1])}, "
+               f"polarization {float(ds['polarization'].values[-1]):.4f}")
+    if out is not None:
+        from biosteer.io.netcdf import save_result
+
+        click.echo(str(save_result(ds, out)))
+
+
+@click.command("testbed")
+@click.argument("lab", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@_SET
+@click.option("--duration", type=float, default=None,
+              help="Seconds to run (default: until SIGINT / SIGTERM).")
+@_VIEW
+@_RRD
+def testbed_cmd(lab: Path, overrides: tuple[str, ...], duration: float | None, view: bool,
+                rrd: Path | None) -> None:
+    """The virtual test-bed of LAB as a ROS 2 node: poses, sonar, obeys cmd_vel."""
+    from biosteer.runtime import dds
+    from biosteer.runtime.lab import load_lab
+    from biosteer.runtime.testbed_node import TestbedNode
+
+    with user_errors():
+        spec = load_lab(lab, overrides)
+        dds.configure(spec.dds)
+        node = TestbedNode(spec)
+    stop = threading.Event()
+
+    def handler(_signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    viewer = _viewer(spec.names, view, rrd)
+    every = max(1, round(spec.testbed.pose_rate / spec.rate))
+
+    def on_step(n: TestbedNode, t: float) -> None:
+        if viewer is not None and n.steps % every == 0:
+            truth = n.true_poses()
+            viewer.log_state(t, truth.position, truth.heading)
+
+    click.echo(f"testbed: {len(spec.robots)} robots on DDS domain {spec.dds.domain_id}, "
+               f"poses at {spec.testbed.pose_rate:g} Hz", err=True)
+    try:
+        node.run(duration if duration is not None else float("inf"), stop, on_step)
+    finally:
+        if viewer is not None:
+            viewer.close()
+    click.echo(f"testbed: stopped after {node.steps} steps; pose samples dropped by fault "
+               f"injection: {node.faults.dropped}", err=True)
+
+
+@click.command("log2nc")
+@click.argument("log", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="NetCDF file (default: LOG with .nc).")
+def log2nc_cmd(log: Path, out: Path | None) -> None:
+    """Convert an MCAP log of `biosteer deploy` (complete or cut short) to a results file."""
+    from biosteer.io.netcdf import save_result
+    from biosteer.runtime.mcap_log import log_to_dataset
+
+    with user_errors():
+        ds = log_to_dataset(log)
+    path = save_result(ds, out if out is not None else log.with_suffix(".nc"))
+    click.echo(f"{ds.sizes['time']} ticks, {ds.sizes['agent']} robots -> {path}")
