@@ -6,6 +6,7 @@ import click
 
 from biosteer import __version__
 from biosteer.cli.mmc import mmc_ideal_cmd
+from biosteer.cli.ros import deploy_cmd, log2nc_cmd, testbed_cmd
 from biosteer.cli.run import plot_cmd, run_cmd, scenarios_cmd
 
 
@@ -19,3 +20,5 @@ main.add_command(run_cmd)
 main.add_command(scenarios_cmd)
 main.add_command(plot_cmd)
 main.add_command(mmc_ideal_cmd)
+for _ros_cmd in (deploy_cmd, testbed_cmd, log2nc_cmd):
+    main.add_command(_ros_cmd)
