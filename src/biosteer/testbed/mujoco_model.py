@@ -23,13 +23,14 @@ MuJoCo is imported lazily, in ``compile_model`` only.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from biosteer.testbed.pioneer import PIONEER_3DX, PioneerSpec
+from biosteer.units import LENGTH, TIME
 
 if TYPE_CHECKING:
     import mujoco
@@ -74,20 +75,20 @@ class MujocoModelParams:
     wall_height, wall_thickness : m, arena walls.
     """
 
-    timestep: float = 0.002
-    integrator: str = "implicitfast"
+    timestep: float = field(default=0.002, metadata={"unit": TIME})
+    integrator: str = field(default="implicitfast", metadata={"choices": INTEGRATORS})
     wheel_friction: float = 1.0
     body_friction: float = 0.3
-    chassis_height: float = 0.17
-    ground_clearance: float = 0.05
+    chassis_height: float = field(default=0.17, metadata={"unit": LENGTH})
+    ground_clearance: float = field(default=0.05, metadata={"unit": LENGTH})
     wheel_mass: float = 0.5
-    wheel_width: float = 0.047
-    caster_radius: float = 0.0375
-    caster_offset: float = 0.17
-    com_behind_axle: float = 0.05
-    sonar_height: float = 0.17
-    wall_height: float = 0.5
-    wall_thickness: float = 0.1
+    wheel_width: float = field(default=0.047, metadata={"unit": LENGTH})
+    caster_radius: float = field(default=0.0375, metadata={"unit": LENGTH})
+    caster_offset: float = field(default=0.17, metadata={"unit": LENGTH})
+    com_behind_axle: float = field(default=0.05, metadata={"unit": LENGTH})
+    sonar_height: float = field(default=0.17, metadata={"unit": LENGTH})
+    wall_height: float = field(default=0.5, metadata={"unit": LENGTH})
+    wall_thickness: float = field(default=0.1, metadata={"unit": LENGTH})
 
     def __post_init__(self) -> None:
         positive = (
@@ -287,6 +288,7 @@ class ModelIndex:
     chassis_geom : (m,) int, chassis box geom ids.
     wall_geom : (4,) int, wall geom ids.
     owner : (ngeom,) int, for each geom the robot index that owns it, -1 for walls and floor.
+    solid : (ngeom,) bool, chassis boxes and walls: the geoms whose contacts are reported.
     n_robots : int, number of law-controlled robots (the predator, if any, is index n_robots).
     """
 
@@ -297,6 +299,7 @@ class ModelIndex:
     chassis_geom: NDArray[np.int64]
     wall_geom: NDArray[np.int64]
     owner: NDArray[np.int64]
+    solid: NDArray[np.bool_]
     n_robots: int
 
     @property
@@ -339,5 +342,86 @@ def index_model(model: mujoco.MjModel, n_robots: int, predator: bool) -> ModelIn
         chassis_geom=chassis,
         wall_geom=walls,
         owner=owner,
+        solid=np.isin(np.arange(model.ngeom), np.concatenate([chassis, walls])),
         n_robots=n_robots,
     )
+
+
+def cast_sonars(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    index: ModelIndex,
+    position: FloatArray,
+    heading: FloatArray,
+    *,
+    spec: PioneerSpec = PIONEER_3DX,
+    params: MujocoModelParams | None = None,
+    max_range: float | None = None,
+) -> FloatArray:
+    """Distances from every robot's sonar ring to the first chassis or wall, ``mj_multiRay``.
+
+    The rays start at the robot's centre at sonar height (a sonar sits on the same ray,
+    ``spec.sonar_offset`` further out) and skip the robot's own chassis body; wheels and
+    casters are in groups the mask ``SONAR_GROUPS`` leaves out, so no robot sees its own
+    wheels and the flock's chassis boxes hide theirs.
+
+    Parameters
+    ----------
+    model, data : the compiled model and its current state.
+    index : ``index_model`` of the model.
+    position : (m, 2) float, m, centres of the bodies in ``index`` (current ground truth).
+    heading : (m,) float, rad.
+    spec : sonar angles, ring offset and range.
+    params : sonar height (``MujocoModelParams()`` by default).
+    max_range : m, farther echoes are ``inf`` (default ``spec.sonar_range[1]``).
+
+    Returns
+    -------
+    (m, n_sonar) float, m, from the sonar ring, in the order of ``spec.sonar_angles``; ``inf``
+    where nothing is hit within ``max_range`` (no minimum clipping here).
+    """
+    import mujoco
+
+    p = MujocoModelParams() if params is None else params
+    far = spec.sonar_range[1] if max_range is None else float(max_range)
+    angles = np.radians(np.asarray(spec.sonar_angles, dtype=float))
+    n_sonar = angles.shape[0]
+    geom = np.zeros(n_sonar, dtype=np.int32)
+    dist = np.zeros(n_sonar)
+    out = np.full((index.body.shape[0], n_sonar), np.inf)
+    for i, body in enumerate(index.body):
+        a = heading[i] + angles
+        vec = np.stack([np.cos(a), np.sin(a), np.zeros(n_sonar)], axis=-1).ravel()
+        pnt = np.array([position[i, 0], position[i, 1], p.sonar_height])
+        mujoco.mj_multiRay(model, data, pnt, vec, SONAR_GROUPS, 1, int(body), geom, dist, None,
+                           n_sonar, far + spec.sonar_offset)  # fmt: skip
+        reading = dist - spec.sonar_offset
+        out[i] = np.where((geom >= 0) & (reading <= far), reading, np.inf)
+    return out
+
+
+def chassis_contacts(data: mujoco.MjData, index: ModelIndex) -> list[tuple[int, int]]:
+    """Pairs touching in ``data``: ``(i, j)`` with ``j > i`` for two robots, ``(i, -1)`` for a
+    robot and a wall (the convention of ``biosteer.testbed.contacts``). Only chassis boxes and walls
+    count (wheels and casters touch nothing but the floor). Called at every physics step, so
+    the common case (ground contacts only) returns after one table look-up.
+    """
+    ncon = int(data.ncon)
+    if ncon == 0:
+        return []
+    geoms = data.contact.geom[:ncon]
+    solid = index.solid[geoms]
+    candidates = np.nonzero(solid[:, 0] & solid[:, 1])[0]  # usually empty: wheels on the floor
+    if candidates.size == 0:
+        return []
+    depth = data.contact.dist[:ncon]
+    pairs: list[tuple[int, int]] = []
+    for k in candidates:
+        if depth[k] > 0.0:
+            continue
+        a, b = (int(g) for g in index.owner[geoms[k]])
+        if a >= 0 and b >= 0:
+            pairs.append((min(a, b), max(a, b)))
+        elif a >= 0 or b >= 0:
+            pairs.append((max(a, b), -1))
+    return pairs
