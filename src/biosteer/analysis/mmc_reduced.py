@@ -22,10 +22,10 @@ Methods (one signature, ``integrate_reduced``):
         y' = y + h (B(y) + B(y')) / 2 * tanh(df / 2) / (x' - x),  df = log A(x') - log A(x)
 
     (``tanh(df/2)/(x' - x) -> 1/x - 1`` as ``x' -> x``; evaluated without cancellation). The
-    implicit step is solved by fixed-point iteration from an explicit-midpoint guess until the
-    last update moves the scaled state by at most ``tol`` (default 1e-14); its contraction
-    factor is about ``h``, so the remaining solve error is about ``h * tol``. Not converging in
-    ``max_iter`` iterations raises ``ReducedDynamicsError``.
+    implicit step is solved by simplified Newton iteration from an explicit-midpoint guess
+    until the last update moves the scaled state by at most ``tol`` (default 1e-14); the
+    iteration contracts by ``O(h^2)`` per pass, so the remaining solve error is far below
+    ``tol``. Not converging in ``max_iter`` iterations raises ``ReducedDynamicsError``.
 ``"rk4"``
     classical fourth-order Runge-Kutta with the same step.
 ``"rk45"``
@@ -145,6 +145,10 @@ def _tanh_ratio(x: float, x_new: float) -> float:
     return ratio * half_df_over_d
 
 
+_COLLISION = ("rho reached 0: the agents collide (gamma near -delta lies outside the domain "
+              "of attraction)")
+
+
 def dg_step_scaled(
     x: float, y: float, h: float, tol: float = 1e-14, max_iter: int = 60
 ) -> tuple[float, float, int]:
@@ -154,14 +158,16 @@ def dg_step_scaled(
     ----------
     x, y : scaled state ``mu rho`` (> 0) and ``gamma / delta`` (in [-1, 1]).
     h : scaled step ``mu delta dt``.
-    tol : stop when an iteration moves ``(x', y')`` by at most ``tol * max(1, |x'|)``.
+    tol : stop when a Newton update moves ``(x', y')`` by at most ``tol * max(1, |x'|)``.
     max_iter : iterations allowed before ``ReducedDynamicsError``.
 
     Returns
     -------
     x_new, y_new, iterations.
     """
-    # explicit-midpoint predictor: local error O(h^3)
+    # explicit-midpoint predictor (local error O(h^3)), then simplified Newton on
+    # F(x', y') = (x' - x - h (y + y')/2, y' - y - h Bbar T(x, x')) with dT/dx' taken from
+    # T ~ 1/x_mid - 1; the approximate Jacobian keeps the contraction at O(h^2).
     bx = _b(y)
     xm = x + 0.5 * h * y
     if xm <= 0.0:
@@ -170,16 +176,21 @@ def dg_step_scaled(
     x_new = x + h * ym
     y_new = y + h * (1.0 / xm - 1.0) * _b(ym)
     for it in range(1, max_iter + 1):
-        x_next = x + 0.5 * h * (y + y_new)
-        if not x_next > 0.0:
-            raise ReducedDynamicsError(
-                "rho reached 0: the agents collide (gamma near -delta lies outside the domain "
-                "of attraction)"
-            )
-        y_next = y + 0.5 * h * (bx + _b(y_new)) * _tanh_ratio(x, x_next)
-        change = max(abs(x_next - x_new) / max(1.0, abs(x_next)), abs(y_next - y_new))
-        x_new, y_new = x_next, y_next
-        if change <= tol:
+        if not x_new > 0.0:
+            raise ReducedDynamicsError(_COLLISION)
+        t = _tanh_ratio(x, x_new)
+        b_bar = 0.5 * (bx + _b(y_new))
+        f1 = x_new - x - 0.5 * h * (y + y_new)
+        f2 = y_new - y - h * b_bar * t
+        x_mid = 0.5 * (x + x_new)
+        a21 = h * b_bar / (2.0 * x_mid * x_mid)
+        a22 = 1.0 + h * y_new * t
+        det = a22 + 0.5 * h * a21
+        dx = (a22 * f1 + 0.5 * h * f2) / det
+        dy = (f2 - a21 * f1) / det
+        x_new -= dx
+        y_new -= dy
+        if max(abs(dx) / max(1.0, abs(x_new)), abs(dy)) <= tol and x_new > 0.0:
             return x_new, y_new, it
     raise ReducedDynamicsError(
         f"discrete-gradient solve did not converge to tol = {tol:g} in {max_iter} iterations "
@@ -247,9 +258,7 @@ def integrate_scaled(
         for k in range(steps):
             xi, yi = _rk4_step(xi, yi, h)
             if not xi > 0.0:
-                raise ReducedDynamicsError(
-                    "rho reached 0: the agents collide (outside the domain of attraction)"
-                )
+                raise ReducedDynamicsError(_COLLISION)
             x[k + 1], y[k + 1] = xi, yi
         return x, y, 4 * steps, iterations
     from scipy.integrate import solve_ivp
@@ -265,9 +274,7 @@ def integrate_scaled(
     sol = solve_ivp(rhs, (0.0, grid[-1]), [x0, y0], method="RK45", t_eval=grid,
                     rtol=rtol, atol=atol, events=collision)
     if sol.status == 1 or sol.y.shape[1] != steps + 1:
-        raise ReducedDynamicsError(
-            "rho reached 0: the agents collide (outside the domain of attraction)"
-        )
+        raise ReducedDynamicsError(_COLLISION)
     if sol.status != 0:
         raise ReducedDynamicsError(f"RK45 failed: {sol.message}")
     return sol.y[0].copy(), sol.y[1].copy(), int(sol.nfev), iterations

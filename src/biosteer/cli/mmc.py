@@ -7,6 +7,15 @@ from pathlib import Path
 import click
 
 from biosteer.cli.common import console, user_errors
+from biosteer.units import Dimension, to_si
+
+
+def _quantity(text: str, dimension: Dimension, option: str) -> float:
+    """A command-line quantity: a bare number is SI (as in TOML), else ``"0.001 /mm"``."""
+    try:
+        return float(text)
+    except ValueError:
+        return to_si(text, dimension, option)
 
 
 @click.command("mmc-ideal")
@@ -14,7 +23,7 @@ from biosteer.cli.common import console, user_errors
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder for the ideal and the figures (default: next to RESULT).")
 @click.option("--mu", default=None, metavar="QUANTITY",
-              help="MMC gain, e.g. '0.001 /mm' (default: from the result's scenario).")
+              help="MMC gain, e.g. '0.001 /mm' or 1 (SI, 1/m); default: the result's scenario.")
 @click.option("--cell-size", default="100 mm", show_default=True, metavar="QUANTITY",
               help="Side of an occupancy-grid cell for the coverage figure.")
 @click.option("--max-step", default="10 ms", show_default=True, metavar="QUANTITY",
@@ -32,14 +41,14 @@ def mmc_ideal_cmd(result: Path, out: Path | None, mu: str | None, cell_size: str
     from biosteer.analysis.mmc_ideal import ideal_for
     from biosteer.analysis.mmc_metrics import comparison_summary
     from biosteer.io.netcdf import load_result, save_result
-    from biosteer.units import INVERSE_LENGTH, LENGTH, TIME, to_si
+    from biosteer.units import INVERSE_LENGTH, LENGTH, TIME
     from biosteer.viz.mmc import save_mmc_figures
 
     with user_errors():
         run = load_result(result)
-        gain = None if mu is None else to_si(mu, INVERSE_LENGTH, "--mu")
-        cell = to_si(cell_size, LENGTH, "--cell-size")
-        step = to_si(max_step, TIME, "--max-step")
+        gain = None if mu is None else _quantity(mu, INVERSE_LENGTH, "--mu")
+        cell = _quantity(cell_size, LENGTH, "--cell-size")
+        step = _quantity(max_step, TIME, "--max-step")
         ideal = ideal_for(run, gain, max_step=step)
         summary = comparison_summary(run, ideal)
     folder = out if out is not None else result.parent

@@ -24,6 +24,8 @@ Documented results at the edge of the domain of attraction ``{rho > 0, |gamma| <
 - ``gamma = +-delta`` (``lambda = 0``, ``E = 0``): ``u = 0`` and the dissipative term vanishes
   too; the pair moves in straight lines, apart (``+delta``) or towards collision (``-delta``).
 - ``delta = 0`` (identical velocities): ``gamma = lambda = u = 0``, the pair translates rigidly.
+- ``e_d`` above ``E_max = (delta / mu)^2 exp(-2)`` (the level of the equilibrium) is unreachable:
+  the dissipative law then drives the pair towards the circling equilibrium ``(1/mu, 0)``.
 """
 
 from __future__ import annotations
@@ -223,18 +225,21 @@ def resolve_energy_target(params: MMCParams, initial: AgentState) -> MMCParams:
     """Fill in ``e_d`` (when None) with E at ``initial``, the paper's ``E_d = E(rho_0, gamma_0)``.
 
     Call this once when the run is set up; the returned parameters build a pure law. An
-    explicit ``e_d`` is kept. Raises ``ValueError`` if the initial E is 0 (``gamma_0 =
-    +-delta`` or ``delta = 0``), where no periodic orbit exists to return to.
+    explicit ``e_d`` is kept. Raises ``ValueError`` if the initial E is 0 to round-off
+    (``E <= 1e-12 (delta / mu)^2``: ``gamma_0 = +-delta`` or ``delta = 0``), where no periodic
+    orbit exists to return to.
     """
     if params.e_d is not None:
         return params
     check_mmc_state(initial)
     sv = shape_variables(initial.position, initial.velocity)
     e0 = float(energy_from_lambda(sv.rho, sv.lambda_, params.mu))
-    if not e0 > 0:
+    # E in units of (delta / mu)^2 is at most exp(-2); below 1e-12 it is 0 up to round-off
+    if not e0 > 1e-12 * (float(sv.delta) / params.mu) ** 2:
         raise ValueError(
-            "e_d: E at the initial state is 0 (gamma_0 = +-delta or equal velocities), "
-            "outside the domain of attraction; set e_d explicitly or change the initial state"
+            f"e_d: E at the initial state is 0 (E = {e0:.3g}: gamma_0 = +-delta or equal "
+            "velocities), outside the domain of attraction; set e_d explicitly or change the "
+            "initial state"
         )
     return replace(params, e_d=e0)
 
