@@ -1,0 +1,91 @@
+"""``deploy`` + ``testbed`` as separate processes over real DDS on loopback (TVA Experiment 1).
+
+An independent client, the ``cyclonedds`` CLI, lists the topics with their ROS 2 type names and
+echoes the Twist commands while the two run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_ros_procs import BIOSTEER, CYCLONEDDS, LAB, dds_env, lab_args, running, wait_for
+
+from biosteer.io.netcdf import load_result
+from biosteer.runtime.lab import load_lab
+from biosteer.runtime.mcap_log import log_to_dataset
+
+DOMAIN = 111
+DURATION = 20.0
+
+
+def _in_process(duration: float) -> object:
+    """The same lab run in one process: the kinematic test-bed driven directly by the loop."""
+    from biosteer.geometry.frames import headings_from_frames
+    from biosteer.robots.loop import run_control_loop
+    from biosteer.scenarios.run import build_initial
+    from biosteer.scenarios.spec import load_scenario
+    from biosteer.testbed.backend import make_backend
+
+    lab = load_lab(LAB)
+    initial = build_initial(load_scenario(lab.testbed.initial, [f"n_agents={len(lab.robots)}"]))
+    config = dataclasses.replace(lab.testbed.sim_config(), rate_hz=lab.rate)
+    backend = make_backend(config.backend, initial.position, headings_from_frames(initial.frame),
+                           config, seed=lab.testbed.seed, names=lab.names)
+    return run_control_loop(backend, lab.build_law(), lab.controller, rate_hz=lab.rate,
+                            duration=duration)
+
+
+def _mean_heading(ds: object) -> float:
+    tangent = np.asarray(ds["tangent"].values[-1])  # type: ignore[index]
+    mean = tangent.mean(axis=0)
+    return float(np.arctan2(mean[1], mean[0]))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_experiment_1_over_dds_matches_in_process(tmp_path: Path) -> None:
+    mcap = tmp_path / "run.mcap"
+    out = tmp_path / "run.nc"
+    testbed = [BIOSTEER, "testbed", *lab_args(DOMAIN), "--duration", "60"]
+    deploy = [BIOSTEER, "deploy", *lab_args(DOMAIN), "--duration", str(DURATION),
+              "--log", str(mcap), "--out", str(out)]
+    env = dds_env(DOMAIN)
+    with running(testbed, DOMAIN, tmp_path / "testbed.log"), \
+            running(deploy, DOMAIN, tmp_path / "deploy.log") as dep:
+        wait_for(lambda: mcap.exists() and mcap.stat().st_size > 20_000, 60, "deploy to run")
+        listing = subprocess.run(
+            [CYCLONEDDS, "ls", "-i", str(DOMAIN), "--runtime", "3s", "--suppress-progress-bar"],
+            env=env, capture_output=True, text=True, timeout=30).stdout
+        try:
+            echo = subprocess.run([CYCLONEDDS, "subscribe", "rt/p1/cmd_vel", "-i", str(DOMAIN)],
+                                  env=env, capture_output=True, text=True, timeout=6).stdout
+        except subprocess.TimeoutExpired as err:  # subscribe never exits on its own
+            echo = (err.stdout or b"").decode() if isinstance(err.stdout, bytes) else (
+                err.stdout or "")
+        assert dep.wait(DURATION + 60) == 0, (tmp_path / "deploy.log").read_text()
+    for topic, type_name in [("rt/p1/cmd_vel", "geometry_msgs::msg::dds_::Twist_"),
+                             ("rt/p1/pose", "geometry_msgs::msg::dds_::PoseStamped_"),
+                             ("rt/p8/sonar", "sensor_msgs::msg::dds_::Range_")]:
+        assert topic in listing
+        assert type_name in listing
+    assert "Twist_(" in echo and "linear=Vector3_(x=0.06" in echo
+
+    over_dds = load_result(out)
+    local = _in_process(DURATION)
+    for ds in (over_dds, local):
+        assert float(ds["flock_contrast"].values[-1]) < 0.05
+        assert int(ds["n_groups"].values[-1]) == 1
+        assert float(ds["polarization"].values[-1]) > 0.99
+        assert np.all(np.isfinite(ds["sent_turn_rate"].values if "sent_turn_rate" in ds
+                                  else ds["turn_rate"].values))
+    gap = np.angle(np.exp(1j * (_mean_heading(over_dds) - _mean_heading(local))))
+    assert abs(gap) < np.radians(10), f"common headings differ by {np.degrees(gap):.1f} deg"
+    # the log converts to the same results layout
+    logged = log_to_dataset(mcap)
+    assert logged.sizes["agent"] == 8 and logged.sizes["time"] >= over_dds.sizes["time"] - 2
+    np.testing.assert_allclose(logged["flock_contrast"].values[-1],
+                               over_dds["flock_contrast"].values[-1], atol=1e-9)

@@ -1,0 +1,81 @@
+"""Helpers to run ``biosteer`` ROS 2 processes in tests (and a test of their cleanup).
+
+Every process runs on the loopback-only DDS configuration with the test's own domain id, in its
+own session, and is killed (whole process group) when the ``with`` block ends, even on failure.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+from biosteer.runtime.dds import DdsConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+LAB = ROOT / "examples" / "lab" / "loopback.toml"
+BIOSTEER = str(Path(sys.executable).with_name("biosteer"))
+CYCLONEDDS = str(Path(sys.executable).with_name("cyclonedds"))
+
+
+def dds_env(domain: int) -> dict[str, str]:
+    """The environment of a child process on the loopback configuration of ``domain``."""
+    env = dict(os.environ)
+    env.update(DdsConfig.loopback(domain).environment())
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def lab_args(domain: int, *overrides: str) -> list[str]:
+    args = [str(LAB), "--set", f"dds.domain_id={domain}"]
+    for item in overrides:
+        args += ["--set", item]
+    return args
+
+
+def stop(proc: subprocess.Popen[bytes], sig: int = signal.SIGTERM, timeout: float = 10) -> int:
+    """Signal ``proc``'s process group and reap it (SIGKILL if it will not go)."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout)
+    return int(proc.returncode)
+
+
+@contextlib.contextmanager
+def running(argv: Sequence[str], domain: int, log: Path) -> Iterator[subprocess.Popen[bytes]]:
+    """Start ``argv`` (stdout and stderr to ``log``); always stopped on exit."""
+    with log.open("wb") as out:
+        proc = subprocess.Popen(list(argv), env=dds_env(domain), stdout=out,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True, cwd=ROOT)
+        try:
+            yield proc
+        finally:
+            stop(proc)
+
+
+def wait_for(predicate: object, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if callable(predicate) and predicate():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def test_running_cleans_up_its_process_group(tmp_path: Path) -> None:
+    with running([sys.executable, "-c", "import time; time.sleep(60)"], 200,
+                 tmp_path / "sleep.log") as proc:
+        assert proc.poll() is None
+    assert proc.poll() is not None
