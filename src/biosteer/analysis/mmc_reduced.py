@@ -80,7 +80,8 @@ class ReducedTrajectory:
     relative_drift : (steps + 1,) float, ``(E_k - E_0) / E_0`` computed in the scaled form
         (zeros when ``E_0 = 0``).
     delta : float, m/s. mu : float, 1/m. method : str.
-    evaluations : int, right-hand-side (RK) or discrete-gradient (DG) evaluations.
+    evaluations : int, right-hand-side evaluations (RK), or Newton passes plus 2 per step for
+        the explicit-midpoint predictor (DG).
     iterations : (steps,) int, fixed-point iterations per step (DG only, else empty).
     wall_time : float, s, time spent integrating.
     """
