@@ -1,0 +1,263 @@
+"""The MuJoCo test-bed, with real MuJoCo: kinematic agreement, turning rates, sonars, contacts.
+
+Stated tolerances (10 s runs, noise-free motion capture, the default 30 ms actuation latency):
+- straight 0.2 m/s: position within 1 cm of the kinematic backend, heading within 1e-6 rad;
+- constant-turn arcs (0.5 to 1 rad/s, up to 0.2 m/s): positions within 3 cm, headings
+  within 0.15 rad, steady achieved turning rate within 2 % of the commanded one;
+- sonar ranges to walls within 1 mm of the kinematic ray casts and of the closed form.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from biosteer.laws.tva import TVAParams, make_tva
+from biosteer.robots.controller import ControllerConfig
+from biosteer.robots.loop import run_control_loop
+from biosteer.robots.protocol import Command
+from biosteer.testbed import backend as testbed_backend
+from biosteer.testbed.config import MocapConfig, PredatorConfig, SonarConfig, TestbedConfig
+from biosteer.testbed.contacts import WALL
+from biosteer.testbed.kinematic import KinematicBackend
+from biosteer.testbed.mujoco_backend import MujocoBackend, steps_per_period
+from biosteer.testbed.mujoco_model import MujocoModelParams, build_mjcf
+from biosteer.testbed.pioneer import PIONEER_3DX
+from biosteer.testbed.sonar import sonar_ranges
+
+PERIOD = 0.04
+EXACT = TestbedConfig(
+    arena=(20.0, 20.0),
+    arena_centre=(0.0, 0.0),
+    mocap=MocapConfig(position_noise=0.0, heading_noise=0.0, dropout_probability=0.0),
+    sonar=SonarConfig(noise=0.0),
+)
+HALF_LENGTH = 0.5 * PIONEER_3DX.body_length
+HALF_WIDTH = 0.5 * PIONEER_3DX.body_width
+
+
+def drive(backend, forward, turn, seconds):
+    """Hold one command for ``seconds``; returns true (ticks, n, 2) positions, (ticks, n)
+    unwrapped headings and the achieved turning rate of every period."""
+    n = len(backend.names)
+    positions, headings, rates = [], [], []
+    start = round(backend.now() / PERIOD)
+    for k in range(start + 1, start + round(seconds / PERIOD) + 1):
+        backend.send(Command(np.broadcast_to(forward, n).copy(), np.broadcast_to(turn, n).copy()))
+        backend.wait_until(k * PERIOD)
+        pose = backend.true_poses()
+        positions.append(pose.position)
+        headings.append(pose.heading)
+        rates.append(getattr(backend, "achieved_turn_rate", np.zeros(n)).copy())
+    return np.array(positions), np.unwrap(np.array(headings), axis=0), np.array(rates)
+
+
+def test_timestep_that_does_not_divide_the_period_is_refused():
+    assert steps_per_period(0.04, 0.002) == 20
+    with pytest.raises(ValueError, match="does not divide the control period"):
+        steps_per_period(0.04, 0.003)
+    config = replace(EXACT, mujoco=MujocoModelParams(timestep=0.003))
+    with pytest.raises(ValueError, match=r"mujoco.timestep: 0.003 s does not divide"):
+        MujocoBackend(np.zeros((1, 2)), np.zeros(1), config)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [("timestep", 0.0, "timestep: must be"), ("integrator", "Verlet", "integrator: must be one"),
+     ("sonar_height", 0.5, "sonar_height: must lie on the chassis"),
+     ("body_friction", -1.0, "body_friction: must be")],
+)  # fmt: skip
+def test_model_params_name_the_bad_field(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        MujocoModelParams(**{field: value})
+
+
+def test_model_has_sphere_wheel_contacts_cylinder_visuals_and_a_predator():
+    import mujoco
+
+    xml = build_mjcf(np.array([[0.0, 0.0], [1.0, 0.0]]), np.zeros(2), (-2, 2, -2, 2),
+                     predator=(np.array([0.0, 1.0]), 0.0))  # fmt: skip
+    model = mujoco.MjModel.from_xml_string(xml)
+    geoms = [model.geom(i) for i in range(model.ngeom)]
+    wheel = model.geom("r1_left_contact")
+    assert wheel.type[0] == mujoco.mjtGeom.mjGEOM_SPHERE
+    assert wheel.size[0] == pytest.approx(PIONEER_3DX.wheel_radius)
+    cylinders = [g for g in geoms if g.type[0] == mujoco.mjtGeom.mjGEOM_CYLINDER]
+    assert len(cylinders) == 6 and all(g.contype[0] == g.conaffinity[0] == 0 for g in cylinders)
+    assert model.nu == 6  # two velocity actuators per robot, predator included
+    assert model.body("predator").id > 0 and model.geom("wall_north").id > 0
+    mass = sum(model.body_mass[model.body_rootid == model.body("r0").id])
+    assert mass == pytest.approx(PIONEER_3DX.mass)
+
+
+def test_straight_runs_and_arcs_agree_with_the_kinematic_backend():
+    # four robots far apart, one command each: straight, slow arc, fast arc, the 50 deg/s turn
+    position = np.array([[-6.0, 0.0], [0.0, 5.0], [0.0, -5.0], [5.0, 0.0]])
+    forward = np.array([0.2, 0.06, 0.2, 0.06])
+    turn = np.array([0.0, 0.5, -1.0, math.radians(50.0)])
+    kin = drive(KinematicBackend(position, np.zeros(4), EXACT), forward, turn, 10.0)
+    phys = MujocoBackend(position, np.zeros(4), EXACT)
+    mj = drive(phys, forward, turn, 10.0)
+    assert phys.take_contacts() == ()
+    error = np.linalg.norm(kin[0] - mj[0], axis=2).max(axis=0)
+    assert error[0] < 0.01 and np.all(error[1:] < 0.03), error
+    heading_error = np.abs(kin[1] - mj[1]).max(axis=0)
+    assert heading_error[0] < 1e-6 and np.all(heading_error[1:] < 0.15), heading_error
+    # the commanded rate (after the wheel limits) is what the robots achieve once settled
+    np.testing.assert_allclose(phys.commanded_turn_rate, turn)
+    steady = mj[2][-125:].mean(axis=0)
+    np.testing.assert_allclose(steady[1:], turn[1:], rtol=0.02)
+    assert abs(steady[0]) < 1e-6
+    # closed form of the straight run: 10 s at 0.2 m/s, less the 0.67 s ramp at 0.3 m/s^2,
+    # the 30 ms latency and the 50 ms wheel lag
+    spec, latency = PIONEER_3DX, EXACT.actuation_latency
+    ideal = 0.2 * (10.0 - latency - spec.wheel_time_constant) - 0.5 * 0.2**2 / spec.max_accel
+    assert mj[0][-1, 0, 0] - position[0, 0] == pytest.approx(ideal, abs=0.01)
+
+
+def test_wheel_limits_bound_the_commanded_turn_rate():
+    backend = MujocoBackend(np.zeros((1, 2)), np.zeros(1), EXACT)
+    backend.send(Command(np.array([1.2]), np.array([10.0])))
+    assert backend.commanded_turn_rate[0] == pytest.approx(PIONEER_3DX.max_turn_rate)
+    wheel = 0.5 * PIONEER_3DX.axle_track * PIONEER_3DX.max_turn_rate
+    assert backend.commanded_forward_speed[0] == pytest.approx(PIONEER_3DX.max_wheel_speed - wheel)
+
+
+def test_sonar_sees_walls_at_the_kinematic_ranges_and_the_closed_form():
+    position = np.array([[1.0, -2.0]])
+    for heading in (0.0, 0.7, -2.4):
+        phys = MujocoBackend(position, np.array([heading]), replace(EXACT, arena=(6.0, 5.0)))
+        ranges = phys.read_ranges()
+        expected = sonar_ranges(position, np.array([heading]), position, np.array([0.01]),
+                                np.array([0]), phys.bounds)  # fmt: skip
+        np.testing.assert_allclose(ranges, expected, atol=1e-3)
+        assert np.isfinite(ranges).sum() >= 6  # most within the 5 m range: a real comparison
+    # heading 0: the -90 deg sonar looks straight at the south wall
+    phys = MujocoBackend(position, np.zeros(1), replace(EXACT, arena=(6.0, 5.0)))
+    south = phys.read_ranges()[0, PIONEER_3DX.sonar_angles.index(-90.0)]
+    wall = position[0, 1] - phys.bounds[2]
+    assert south == pytest.approx(wall - PIONEER_3DX.sonar_offset, abs=1e-6)
+
+
+def test_sonar_sees_robot_chassis_and_not_its_own_wheels():
+    # robot 0 at the origin; robot 1 beside it (broadside), robot 2 ahead (turned 90 deg)
+    position = np.array([[0.0, 0.0], [0.0, 1.0], [1.0, 0.0]])
+    heading = np.array([0.0, 0.0, math.pi / 2])
+    ranges = MujocoBackend(position, heading, EXACT).read_ranges()
+    angles = list(PIONEER_3DX.sonar_angles)
+    offset = PIONEER_3DX.sonar_offset
+    assert ranges[0, angles.index(90.0)] == pytest.approx(1.0 - HALF_WIDTH - offset, abs=1e-6)
+    ahead = (1.0 - HALF_WIDTH) / math.cos(math.radians(10.0)) - offset
+    assert ranges[0, angles.index(10.0)] == pytest.approx(ahead, abs=1e-6)
+    assert ranges[0, angles.index(-10.0)] == pytest.approx(ahead, abs=1e-6)
+    # nothing but walls 10 m away elsewhere: beyond the 5 m maximum range
+    assert np.isinf(ranges[0, angles.index(-90.0)]) and np.isinf(ranges[0, angles.index(50.0)])
+    # robot 1's -90 deg sonar sees robot 0's flank; no robot reads its own wheels (~0 m)
+    assert ranges[1, angles.index(-90.0)] == pytest.approx(1.0 - HALF_WIDTH - offset, abs=1e-6)
+    assert np.all(ranges > PIONEER_3DX.sonar_range[0])
+
+
+def test_sonar_clips_near_echoes_to_the_minimum_range_and_adds_noise():
+    # robot 1 beside robot 0, their flanks 6 cm apart: closer than the 0.15 m minimum range
+    position = np.array([[0.0, 0.0], [0.0, 2 * HALF_WIDTH + 0.06]])
+    noisy = replace(EXACT, sonar=SonarConfig(noise=0.005))
+    ranges = MujocoBackend(position, np.zeros(2), noisy, seed=3).read_ranges()
+    assert ranges[0, 0] == PIONEER_3DX.sonar_range[0]
+    clean = MujocoBackend(position, np.zeros(2), EXACT).read_ranges()
+    assert clean[0, 0] == PIONEER_3DX.sonar_range[0]
+    seen = np.isfinite(clean) & (clean > PIONEER_3DX.sonar_range[0])
+    noise = ranges[seen] - clean[seen]
+    assert noise.size and 0 < np.abs(noise).max() < 0.03
+
+
+def test_robots_do_not_pass_through_walls():
+    backend = MujocoBackend(np.array([[0.0, 0.0]]), np.zeros(1), replace(EXACT, arena=(3.0, 3.0)))
+    positions, _, _ = drive(backend, 1.2, 0.0, 4.0)
+    # the front of the chassis stops at the east wall (x = 1.5), a few mm of soft contact at most
+    assert positions[:, 0, 0].max() + HALF_LENGTH < 1.5 + 0.005
+    assert positions[-1, 0, 0] + HALF_LENGTH > 1.5 - 0.01
+    contacts = backend.take_contacts()
+    assert contacts and {(c.robot, c.other) for c in contacts} == {(0, WALL)}
+    times = [c.time for c in contacts]
+    assert len(set(np.floor(np.array(times) / PERIOD + 1e-9))) == len(times)  # once per period
+
+
+def test_robots_do_not_pass_through_each_other():
+    position = np.array([[-1.0, 0.0], [1.0, 0.02]])
+    backend = MujocoBackend(position, np.array([0.0, math.pi]), EXACT)
+    positions, _, _ = drive(backend, 0.5, 0.0, 6.0)
+    gap = np.linalg.norm(positions[:, 0] - positions[:, 1], axis=1)
+    assert gap.min() > 2 * HALF_LENGTH - 0.01
+    assert positions[-1, 0, 0] < positions[-1, 1, 0]  # still on their own sides
+    pairs = {(c.robot, c.other) for c in backend.take_contacts()}
+    assert pairs == {(0, 1)}
+
+
+def test_tva_flock_aligns_through_the_control_loop_and_turns_as_the_wheel_model_predicts():
+    rng = np.random.default_rng(3)
+    position = np.stack(np.meshgrid(np.arange(4) * 0.8, np.arange(2) * 0.8), -1).reshape(-1, 2)
+    heading = rng.uniform(-np.pi, np.pi, 8)
+    backend = MujocoBackend(position, heading, TestbedConfig(), seed=1)
+    assert isinstance(backend, testbed_backend.TestbedBackend)
+    commands, truth, clock = [], [], []
+
+    def on_tick(record):
+        commands.append(record.command)
+        truth.append(backend.true_poses().heading)
+        clock.append(backend.now())
+
+    ds = run_control_loop(backend, make_tva(TVAParams(k=3, mu=1.0)), ControllerConfig(speed=0.06),
+                          duration=20.0, on_tick=on_tick)  # fmt: skip
+    assert ds["flock_contrast"].values[0] > 1.0
+    assert ds["flock_contrast"].values[-1] < 1e-2
+    assert int(ds["n_groups"].values[-1]) == 1
+    assert ds.attrs["missed_ticks"] == 0
+    assert {"commanded_turn_rate", "achieved_turn_rate"} <= set(ds.data_vars)
+    # replay the same commands through the kinematic wheel model (same limits, latency, ramp,
+    # wheel lag): MuJoCo's achieved turning rates follow it, transients included
+    replay = KinematicBackend(position, heading, TestbedConfig(), seed=1)
+    replayed = []
+    for command, tick, after in zip(commands, clock, [*clock[1:], clock[-1] + PERIOD], strict=True):
+        replay.wait_until(tick)
+        replayed.append(replay.true_poses().heading)
+        replay.send(command)
+        replay.wait_until(after)
+    rate_mj = np.diff(np.unwrap(np.array(truth), axis=0), axis=0) / PERIOD
+    rate_kin = np.diff(np.unwrap(np.array(replayed), axis=0), axis=0) / PERIOD
+    commanded = np.array([c.turn_rate for c in commands])[:-1]
+    assert np.abs(commanded).max() > 0.5  # the run did turn hard
+    rms = np.sqrt(np.mean((rate_mj - rate_kin) ** 2))
+    assert rms < 0.03, rms
+
+
+def test_predator_is_driven_by_its_script_and_seen_by_the_sonars():
+    predator = PredatorConfig(enabled=True, mode="path", start=(0.0, -2.0), heading=math.pi / 2,
+                              speed=0.3, waypoints=((0.0, -1.2),))  # fmt: skip
+    config = replace(EXACT, predator=predator)
+    backend = testbed_backend.make_backend(
+        "mujoco", np.array([[0.0, 0.0]]), np.array([0.0]), config
+    )
+    assert isinstance(backend, MujocoBackend) and backend.names == ("r0",)
+    start = backend.predator_true_position()
+    drive(backend, 0.0, 0.0, 8.0)
+    end = backend.predator_true_position()
+    assert start is not None and end is not None
+    assert end[1] > start[1] + 0.6 and np.linalg.norm(end - [0.0, -1.2]) < 0.15
+    pose = backend.predator_pose()
+    assert pose is not None and pose.position.shape == (1, 2)
+    # the robot's -90 deg sonar sees the predator's front face
+    right = backend.read_ranges()[0, PIONEER_3DX.sonar_angles.index(-90.0)]
+    face = -end[1] - HALF_LENGTH - PIONEER_3DX.sonar_offset
+    assert right == pytest.approx(face, abs=0.02)
+
+
+def test_importing_the_testbed_does_not_import_mujoco():
+    code = ("import sys, biosteer.testbed, biosteer.testbed.mujoco_model, "
+            "biosteer.testbed.config; print('mujoco' in sys.modules)")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
