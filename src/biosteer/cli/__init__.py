@@ -8,6 +8,7 @@ from biosteer import __version__
 from biosteer.cli.mmc import mmc_ideal_cmd
 from biosteer.cli.ros import deploy_cmd, log2nc_cmd, testbed_cmd
 from biosteer.cli.run import plot_cmd, run_cmd, scenarios_cmd
+from biosteer.cli.sweep import sweep_cmd
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -20,5 +21,6 @@ main.add_command(run_cmd)
 main.add_command(scenarios_cmd)
 main.add_command(plot_cmd)
 main.add_command(mmc_ideal_cmd)
+main.add_command(sweep_cmd)
 for _ros_cmd in (deploy_cmd, testbed_cmd, log2nc_cmd):
     main.add_command(_ros_cmd)
