@@ -274,7 +274,10 @@ def sweep_from_table(table: Mapping[str, Any], text: str = "", base_dir: Path | 
         raise ConfigError("base: required: a built-in scenario name or a scenario file")
     source = str(table["base"])
     local = (base_dir or Path.cwd()) / source
-    base = read_table(local if local.is_file() else source)
+    try:
+        base = read_table(local if local.is_file() else source)
+    except ConfigError as err:
+        raise ConfigError(f"base: {err}") from None
     law_cls = _law_params_cls(base)
     sample = table.get("sample", "grid")
     if sample not in SAMPLES:

@@ -1,0 +1,431 @@
+"""Sweeps: the SWEEP.toml schema, the metrics, and sweeps on real Dask clusters and Zarr stores.
+
+Every cluster here binds 127.0.0.1 only and is torn down even when a test fails.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+from click.testing import CliRunner
+
+from biosteer.config.errors import ConfigError
+from biosteer.scenarios.run import run_scenario
+from biosteer.sweeps import (
+    METRICS,
+    MetricSettings,
+    SummaryRecorder,
+    SweepStore,
+    load_sweep,
+    loads_sweep,
+    open_results,
+    run_sweep,
+    summarise,
+)
+from biosteer.sweeps.figures import save_sweep_figures
+from biosteer.sweeps.metrics import time_to_align
+from biosteer.sweeps.runner import plan_batches
+
+SMALL = """
+name = "small"
+base = "tva-flocking"
+replicates = 2
+runs_per_task = {per_task}
+[fixed]
+duration = "{duration}"
+[parameters]
+"law.k" = [1, 2, 3]
+n_agents = [6, 10]
+"""
+
+
+def small_sweep(tmp_path: Path, duration: str = "4 s", per_task: int | str = 1,
+                replicates: int = 2) -> Path:
+    path = tmp_path / "small.toml"
+    text = SMALL.format(duration=duration, per_task=json.dumps(per_task))
+    path.write_text(text.replace("replicates = 2", f"replicates = {replicates}"))
+    return path
+
+
+def serial_metrics(sweep) -> list[dict]:
+    """Each run done on its own, in this process, with the full in-memory recorder."""
+    return [summarise(run_scenario(sc), sweep.metrics) for sc in sweep.scenarios]
+
+
+def assert_store_equals(ds: xr.Dataset, sweep, expected: list[dict]) -> None:
+    assert bool(ds["done"].all())
+    for index, want in enumerate(expected):
+        where = dict(zip(sweep.dims, sweep.run(index).position, strict=True))
+        for name, value in want.items():
+            got = ds[name].isel(where).item()
+            if isinstance(value, float) and np.isnan(value):
+                assert np.isnan(got), (index, name)
+            else:
+                assert got == value, (index, name, got, value)
+
+
+# --- the sweep file --------------------------------------------------------------------------
+
+
+def test_a_grid_sweep_crosses_its_parameters_and_seeds(tmp_path):
+    sweep = load_sweep(small_sweep(tmp_path))
+    assert sweep.dims == ("law_k", "n_agents", "replicate")
+    assert sweep.shape == (3, 2, 2)
+    assert sweep.n_runs == 12
+    run = sweep.run(7)  # law.k index 1, n_agents index 1, replicate 1
+    assert run.position == (1, 1, 1)
+    assert (run.scenario.law_params.k, run.scenario.n_agents) == (2, 10)
+    assert run.scenario.seed == 2  # tva-flocking's seed 1, plus replicate 1
+    assert run.scenario.duration == 4.0
+
+
+def test_units_in_a_sweep_are_converted_and_become_si_coordinates():
+    sweep = loads_sweep("""
+base = "tva-flocking"
+[parameters]
+"law.mu" = ["0.5 Hz", "2 Hz"]
+speed.value = ["60 mm/s", 0.1]
+""")
+    mu, speed = sweep.parameters
+    assert mu.coords == (0.5, 2.0)
+    assert speed.coords == (0.06, 0.1)
+    assert speed.units == "m s^-1"
+    assert sweep.scenarios[1].speed.value == pytest.approx(0.1)
+    assert sweep.scenarios[2].law_params.mu == pytest.approx(2.0)
+
+
+def test_a_random_sweep_is_reproducible_and_stays_in_its_ranges():
+    text = """
+base = "tva-flocking"
+sample = "random"
+samples = 40
+sample_seed = 4
+[parameters]
+"law.mu" = {low = "0.5 Hz", high = "2 Hz", log = true}
+"law.k" = {low = 1, high = 4, integer = true}
+"initial.placement" = ["box", "disc"]
+"""
+    a, b = loads_sweep(text), loads_sweep(text)
+    assert a.fingerprint() == b.fingerprint()
+    assert a.dims == ("sample", "replicate") and a.n_runs == 40
+    mu, k, placement = a.parameters
+    assert all(0.5 <= v <= 2.0 for v in mu.values)
+    assert set(k.values) <= {1, 2, 3, 4} and len(set(k.values)) > 1
+    assert set(placement.values) == {"box", "disc"}
+    assert [sc.law_params.k for sc in a.scenarios] == list(k.values)
+    other = loads_sweep(text.replace("sample_seed = 4", "sample_seed = 5"))
+    assert other.fingerprint() != a.fingerprint()
+
+
+@pytest.mark.parametrize(("body", "names"), [
+    ('base = "tva-flocking"\nbogus = 1\n[parameters]\nseed = [1]', "bogus"),
+    ('[parameters]\nseed = [1]', "base"),
+    ('base = "no-such-scenario"\n[parameters]\nseed = [1]', "base"),
+    ('base = "tva-flocking"\n[parameters]\n"law.K" = [1, 2]', "parameters.law.K"),
+    ('base = "tva-flocking"\n[parameters]\n"law.k" = [1, 9]', "law.k"),
+    ('base = "tva-flocking"\n[parameters]\n"law.k" = 3', "parameters.law.k"),
+    ('base = "tva-flocking"\n[parameters]\n"law.k" = [2, 2]', "parameters.law.k"),
+    ('base = "tva-flocking"\n[parameters]\n"law.mu" = ["1 m"]', "parameters.law.mu"),
+    ('base = "tva-flocking"\n[parameters]\n"speed.value" = [[1, 2]]', "parameters.speed.value"),
+    ('base = "tva-flocking"\n[parameters]\n"wind" = [1]', "parameters.wind"),
+    ('base = "tva-flocking"\n[parameters]\n"initial.placement" = ["ring"]', "initial.placement"),
+    ('base = "tva-flocking"\n[parameters]', "parameters"),
+    ('base = "tva-flocking"\nreplicates = 2\n[parameters]\nseed = [1, 2]', "replicates"),
+    ('base = "tva-flocking"\nreplicates = 0\n[parameters]\nseed = [1]', "replicates"),
+    ('base = "tva-flocking"\nsample = "sobol"\n[parameters]\nseed = [1]', "sample"),
+    ('base = "tva-flocking"\nsample = "random"\n[parameters]\nseed = [1]', "samples"),
+    ('base = "tva-flocking"\nsamples = 3\n[parameters]\nseed = [1]', "samples"),
+    ('base = "tva-flocking"\nsample = "random"\nsamples = 3\n[parameters]\n'
+     '"law.mu" = {low = 1, hi = 2}', "parameters.law.mu.hi"),
+    ('base = "tva-flocking"\nsample = "random"\nsamples = 3\n[parameters]\n'
+     '"law.mu" = {low = 2, high = 1}', "parameters.law.mu.high"),
+    ('base = "tva-flocking"\nruns_per_task = 0\n[parameters]\nseed = [1]', "runs_per_task"),
+    ('base = "tva-flocking"\n[fixed]\n"law.kk" = 1\n[parameters]\nseed = [1]', "fixed.law.kk"),
+    ('base = "tva-flocking"\n[parameters]\nseed = [1]\n[metrics]\nnames = ["speed"]',
+     "metrics.names"),
+    ('base = "tva-flocking"\n[parameters]\nseed = [1]\n[metrics]\nalign_on = "max"',
+     "metrics.align_on"),
+    ('base = "tva-flocking"\n[parameters]\nseed = [1]\n[metrics]\nalign_threshold = -1',
+     "metrics.align_threshold"),
+    ('base = "tva-flocking"\n[parameters]\nseed = [1]\n[figures]\nx = "law.k"', "figures.x"),
+])
+def test_bad_sweep_files_name_the_key(body, names):
+    with pytest.raises(ConfigError) as err:
+        loads_sweep(body)
+    assert names in str(err.value)
+
+
+def test_a_base_scenario_file_is_found_next_to_the_sweep(tmp_path):
+    (tmp_path / "mine.toml").write_text(
+        'name = "mine"\nn_agents = 5\nduration = "1 s"\n[law]\nname = "tva"\nk = 2\n')
+    (tmp_path / "sweep.toml").write_text('base = "mine.toml"\n[parameters]\n"law.k" = [1, 2]\n')
+    sweep = load_sweep(tmp_path / "sweep.toml")
+    assert [sc.n_agents for sc in sweep.scenarios] == [5, 5]
+
+
+def test_the_cli_reports_a_bad_sweep_file_by_its_key(tmp_path):
+    from biosteer.cli.sweep import sweep_cmd
+
+    path = tmp_path / "bad.toml"
+    path.write_text('base = "tva-flocking"\n[parameters]\n"law.k" = [1, 99]\n')
+    result = CliRunner().invoke(sweep_cmd, [str(path), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 2
+    assert "law.k" in result.output
+    assert not (tmp_path / "out").exists()
+
+
+# --- metrics ---------------------------------------------------------------------------------
+
+
+def contrast_series(values, n=4, groups=None) -> xr.Dataset:
+    t = np.arange(len(values)) * 0.5
+    groups = groups if groups is not None else [1] * len(values)
+    return xr.Dataset({"flock_contrast": ("time", np.asarray(values, float)),
+                       "polarization": ("time", np.linspace(0.1, 1.0, len(values))),
+                       "n_groups": ("time", np.asarray(groups))},
+                      coords={"time": t + 3.0, "agent": np.arange(n)})
+
+
+def test_time_to_align_is_measured_from_the_start_until_aligned_for_good():
+    mean = MetricSettings(align_threshold=0.1)
+    # Theta / n dips below 0.1 at t = 1 s, rises again, and stays below from t = 2 s on
+    ds = contrast_series([4.0, 1.0, 0.2, 1.0, 0.3, 0.1, 0.0])
+    assert time_to_align(ds, mean) == 2.0
+    assert time_to_align(ds, MetricSettings(align_threshold=0.1, align_on="sum")) == 2.5
+    assert time_to_align(contrast_series([0.0, 0.0]), mean) == 0.0
+    assert np.isnan(time_to_align(contrast_series([4.0, 0.0, 1.0]), mean))
+
+
+def test_split_and_groups_come_from_the_last_record():
+    ds = contrast_series([1.0, 0.0, 0.0], groups=[1, 3, 2])
+    got = summarise(ds, MetricSettings(names=("n_groups", "split")))
+    assert got == {"n_groups": 2, "split": True}
+    assert summarise(contrast_series([1.0, 0.0], groups=[2, 1]),
+                     MetricSettings(names=("split",))) == {"split": False}
+
+
+def test_metrics_need_the_tva_diagnostics():
+    ds = contrast_series([1.0, 0.0]).drop_vars("flock_contrast")
+    with pytest.raises(KeyError, match="flock_contrast"):
+        summarise(ds, MetricSettings())
+
+
+@pytest.mark.parametrize("name", ["tva-flocking", "tva-splitting", "tva-3d"])
+def test_the_summary_record_gives_the_metrics_of_the_full_record(name):
+    from biosteer.scenarios.spec import load_scenario
+
+    sc = load_scenario(name, ["duration=\"6 s\"", "n_agents=30"] if name == "tva-3d"
+                       else ["duration=\"6 s\""])
+    settings = MetricSettings(align_threshold=0.05)
+    full = summarise(run_scenario(sc), settings)
+    short = run_scenario(sc, recorder=SummaryRecorder())
+    assert set(short.data_vars) >= {"flock_contrast", "polarization", "n_groups"}
+    assert "position" not in short
+    assert summarise(short, settings) == full
+    assert set(full) == set(METRICS)
+
+
+def test_small_runs_are_batched_and_big_ones_are_not(tmp_path):
+    sweep = load_sweep(small_sweep(tmp_path, duration="1 s", per_task="auto"))
+    batches = plan_batches(sweep, list(range(sweep.n_runs)), workers=2)
+    assert sorted(i for b in batches for i in b) == list(range(sweep.n_runs))
+    assert 1 < len(batches) < sweep.n_runs
+    big = load_sweep(small_sweep(tmp_path, duration="600 s", per_task="auto"))
+    assert len(plan_batches(big, list(range(big.n_runs)), workers=2)) == big.n_runs
+
+
+# --- sweeps on Dask --------------------------------------------------------------------------
+
+
+@pytest.mark.timeout(240)
+def test_a_sweep_on_a_local_cluster_equals_the_runs_done_serially(tmp_path):
+    sweep = load_sweep(small_sweep(tmp_path, per_task="auto"))
+    seen = []
+    report = run_sweep(sweep, tmp_path / "out", workers=2,
+                       progress=lambda done, total: seen.append((done, total)))
+    assert report.complete and report.written == 12 and not report.failed
+    assert seen[0] == (0, 12) and seen[-1] == (12, 12)
+    ds = open_results(tmp_path / "out")
+    assert_store_equals(ds, sweep, serial_metrics(sweep))
+    assert (ds["session"] == 0).all()
+    assert list(ds["law_k"].values) == [1, 2, 3]
+    assert ds["law_k"].attrs["key"] == "law.k"
+    # a second invocation finds nothing to do and changes nothing
+    again = run_sweep(sweep, tmp_path / "out", workers=2)
+    assert again.written == 0 and again.done_before == 12
+    assert (open_results(tmp_path / "out")["session"] == 0).all()
+    written = save_sweep_figures(ds, tmp_path / "figures", "law.k", "n_agents")
+    assert [p.name for p in written] == ["split_probability.png", "time_to_align.png"]
+    assert all(p.stat().st_size > 10_000 for p in written)
+
+
+def test_kept_trajectories_are_written_beside_the_store(tmp_path):
+    path = small_sweep(tmp_path, duration="1 s", replicates=1)
+    path.write_text(path.read_text().replace("runs_per_task", "keep_trajectories = true\n"
+                                             "runs_per_task"))
+    sweep = load_sweep(path)
+    report = run_sweep(sweep, tmp_path / "out", workers=0)
+    assert report.complete
+    from biosteer.io.netcdf import load_result
+    from biosteer.sweeps.store import trajectory_path
+
+    ds = load_result(trajectory_path(tmp_path / "out", 4))
+    assert ds.sizes["agent"] == sweep.scenarios[4].n_agents == 6
+    assert ds["position"].shape == (26, 6, 2)
+
+
+def test_a_store_of_another_sweep_is_not_resumed(tmp_path):
+    sweep = load_sweep(small_sweep(tmp_path, duration="1 s", replicates=1))
+    run_sweep(sweep, tmp_path / "out", workers=0)
+    other = load_sweep(small_sweep(tmp_path, duration="2 s", replicates=1))
+    with pytest.raises(ConfigError, match="--out"):
+        SweepStore(other, tmp_path / "out")
+    store = SweepStore(sweep, tmp_path / "out")
+    with pytest.raises(ValueError, match="already written"):
+        store.write(0, {name: 0 for name in METRICS}, 0.0)
+
+
+def _sweep_process(path: Path, out: Path) -> subprocess.Popen:
+    code = "from biosteer.cli.sweep import sweep_cmd; sweep_cmd()"
+    return subprocess.Popen(
+        [sys.executable, "-c", code, str(path), "--out", str(out), "--workers", "2",
+         "--no-figures"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _done_count(out: Path) -> int:
+    import zarr
+
+    try:
+        return int(np.asarray(zarr.open_group(str(out / "results.zarr"), mode="r")["done"][...])
+                   .sum())
+    except (FileNotFoundError, KeyError, ValueError):
+        return 0
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_sweep_interrupted_with_ctrl_c_and_resumed_has_every_run_exactly_once(tmp_path):
+    sweep_file = small_sweep(tmp_path, duration="10 s", replicates=4)
+    sweep = load_sweep(sweep_file)
+    out = tmp_path / "out"
+    proc = _sweep_process(sweep_file, out)
+    try:
+        deadline = time.monotonic() + 120
+        while _done_count(out) < 3 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        _stop(proc)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    first = open_results(out)
+    kept = first["done"].values.copy()
+    assert 3 <= kept.sum() < sweep.n_runs, "the sweep ended before it could be interrupted"
+    assert ((first["session"].values == 0) == kept).all()
+
+    proc = _sweep_process(sweep_file, out)
+    try:
+        _, err = proc.communicate(timeout=240)
+    finally:
+        _stop(proc)
+    assert proc.returncode == 0, err
+    assert f"({sweep.n_runs - kept.sum()} now, {kept.sum()} before)" in err
+    final = open_results(out)
+    session = final["session"].values
+    # the runs kept from the first session were not run again; the second did the rest
+    assert ((session == 0) == kept).all() and ((session == 1) == ~kept).all()
+    assert final.attrs["sessions"] == 2
+    assert_store_equals(final, sweep, serial_metrics(sweep))
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """A ``dask scheduler`` and two ``dask worker`` processes (no nanny) on 127.0.0.1, on
+    ports the system picks; yields (address, {worker pid: process})."""
+    dask = str(Path(sys.executable).with_name("dask"))
+    info = tmp_path / "scheduler.json"
+    procs = []
+    try:
+        procs.append(subprocess.Popen(
+            [dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+             "--scheduler-file", str(info)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+        deadline = time.monotonic() + 60
+        while not info.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        address = json.loads(info.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        workers = {}
+        for _ in range(2):
+            proc = subprocess.Popen(
+                [dask, "worker", "--scheduler-file", str(info), "--host", "127.0.0.1",
+                 "--nthreads", "1", "--no-nanny", "--no-dashboard"],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+            procs.append(proc)
+            workers[proc.pid] = proc
+        yield address, workers
+    finally:
+        for proc in reversed(procs):
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in procs:
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=20)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_sweep_on_a_separate_scheduler_survives_a_killed_worker(tmp_path, dask_cluster):
+    from distributed import Client
+
+    address, workers = dask_cluster
+    sweep = load_sweep(small_sweep(tmp_path, duration="8 s", replicates=2))
+    out = tmp_path / "out"
+    with Client(address, timeout="30s") as watcher:
+        watcher.wait_for_workers(2, timeout=60)
+        pid_of = watcher.run(os.getpid)
+        assert sorted(pid_of.values()) == sorted(workers)
+        reports = []
+        thread = threading.Thread(
+            target=lambda: reports.append(run_sweep(sweep, out, scheduler=address)))
+        thread.start()
+        try:
+            victim = None
+            deadline = time.monotonic() + 120
+            while victim is None and time.monotonic() < deadline:
+                busy = [a for a, keys in watcher.processing().items() if keys]
+                if busy and _done_count(out) >= 1:
+                    victim = busy[0]
+                time.sleep(0.02)
+            assert victim is not None, "no worker was ever busy"
+            os.kill(pid_of[victim], signal.SIGKILL)
+        finally:
+            thread.join(timeout=240)
+        assert not thread.is_alive()
+    (report,) = reports
+    assert report.complete and not report.failed
+    assert workers[pid_of[victim]].wait(timeout=10) == -signal.SIGKILL
+    ds = open_results(out)
+    assert_store_equals(ds, sweep, serial_metrics(sweep))
+    assert (ds["session"] == 0).all()
