@@ -210,3 +210,34 @@ def test_mmc_orbit_fills_its_annulus():
     assert np.all(np.diff(fraction) >= 0)
     assert fraction[100] < 0.5 < 0.95 < fraction[-1] <= 1.0
     assert 0.25 < cov.attrs["inner_radius"] < cov.attrs["outer_radius"] < 0.85
+
+
+def perturbed(law, noise, dt):
+    """The law plus a fixed table of turning-rate disturbances (rad/s per agent and step): a
+    stand-in for the robots' tracking errors; still a pure function of the state."""
+    from biosteer.laws.base import Controls
+
+    def disturbed(state):
+        controls = law(state)
+        k = round(state.time / dt)
+        return Controls(controls.curvature + (noise[k] / state.speed)[:, None],
+                        controls.diagnostics)
+
+    return disturbed
+
+
+def test_under_disturbances_dissipation_holds_e_while_the_pure_law_wanders():
+    # the paper's finding (Figs. mmc_traj vs mmc_dis): without damping errors accumulate
+    s = pair()
+    dt, steps = 0.04, 3000
+    noise = np.random.default_rng(1).normal(0.0, 0.1, (steps + 1, 2))
+    summary = {}
+    for k_d in (0.0, 1000.0):
+        params = resolve_energy_target(MMCParams(mu=1.0, k_d=k_d), s)
+        ds = simulate(perturbed(make_mmc(params), noise, dt), s, dt=dt, steps=steps)
+        summary[k_d] = comparison_summary(ds, reconstruct(s, 1.0, ds["time"].values))
+    print(summary)
+    pure, dis = summary[0.0], summary[1000.0]
+    assert dis["mean_abs_energy_percent_error"] < 0.5 * pure["mean_abs_energy_percent_error"]
+    assert abs(dis["final_cumulative_energy_percent_error"]) < 1.0
+    assert abs(pure["final_cumulative_energy_percent_error"]) > 2.0
