@@ -59,6 +59,13 @@ def test_mmc_ideal_takes_mu_with_units_for_a_run_without_a_scenario(tmp_path):
                               str(tmp_path), "--cell-size", "50 mm"])
     assert ok.exit_code == 0, ok.output
     assert (tmp_path / "bare_panels.png").exists()
+    three = runner.invoke(main, ["mmc-ideal", str(path), "--mu", "1", "--speed", "0.2",
+                                 "--speed", "0.2", "--speed", "0.2"])
+    assert three.exit_code == 2
+    assert "once (both agents) or twice" in three.output + (three.stderr or "")
+    nominal = runner.invoke(main, ["mmc-ideal", str(path), "--mu", "1", "--out", str(tmp_path),
+                                   "--speed", "200 mm/s", "--speed", "0.2"])
+    assert nominal.exit_code == 0, nominal.output
     bad_unit = runner.invoke(main, ["mmc-ideal", str(path), "--mu", "1 mm"])
     assert bad_unit.exit_code == 2
     assert "--mu" in bad_unit.output + (bad_unit.stderr or "")

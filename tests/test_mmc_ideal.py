@@ -107,6 +107,10 @@ def test_ideal_for_refuses_what_it_cannot_reconstruct():
                        speed=lambda t: np.array([0.2, 0.2 + 0.01 * t]))
     with pytest.raises(ValueError, match="speed: varies"):
         ideal_for(varying, mu=1.0)
+    nominal = ideal_for(varying, mu=1.0, speed=0.2)
+    np.testing.assert_array_equal(nominal["speed"].values, 0.2)
+    reference = reconstruct(s, 1.0, varying["time"].values)
+    np.testing.assert_allclose(nominal["position"].values, reference["position"].values)
     tva = run_scenario(load_scenario("tva-two-agent"))
     with pytest.raises(ValueError, match="not 'mmc'"):
         ideal_for(tva)

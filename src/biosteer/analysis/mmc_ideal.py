@@ -25,7 +25,7 @@ import tomllib
 
 import numpy as np
 import xarray as xr
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from biosteer.analysis.mmc_reduced import dg_step_scaled
 from biosteer.geometry.frames import frames_from_headings, headings_from_frames
@@ -181,26 +181,39 @@ def mu_of(run: xr.Dataset) -> float:
     return to_si(law.get("mu", 1.0), INVERSE_LENGTH, "law.mu")
 
 
-def ideal_for(run: xr.Dataset, mu: float | None = None, *, max_step: float = 0.01) -> xr.Dataset:
+def ideal_for(
+    run: xr.Dataset,
+    mu: float | None = None,
+    *,
+    speed: ArrayLike | None = None,
+    max_step: float = 0.01,
+) -> xr.Dataset:
     """The ideal trajectory of any recorded two-agent run, from its first recorded state.
 
     Parameters
     ----------
     run : a result (simulation or experiment) with ``position, tangent, normal, speed``.
     mu : float, 1/m; default: read from the result's ``scenario`` attribute.
+    speed : float or (2,) float, m/s, the nominal speeds of the ideal; default: the run's,
+        which must then be constant (a run with measured, fluctuating speeds needs this).
     max_step : float, s, sub-step of the reconstruction.
 
     Returns
     -------
     The ideal Dataset (see ``reconstruct``) at the run's recorded times.
     """
-    speed = run["speed"].values
-    if not np.allclose(speed, speed[0], rtol=1e-12, atol=0.0):
-        raise ValueError(
-            "speed: varies during the run; the ideal MMC trajectory (delta conserved) "
-            "needs constant speeds"
-        )
+    initial = state_at(run, 0)
+    if speed is None:
+        recorded = run["speed"].values
+        if not np.allclose(recorded, recorded[0], rtol=1e-12, atol=0.0):
+            raise ValueError(
+                "speed: varies during the run; the ideal MMC trajectory (delta conserved) "
+                "needs constant speeds: pass the nominal speeds (speed=..., --speed)"
+            )
+    else:
+        nominal = np.broadcast_to(np.asarray(speed, dtype=np.float64), (2,)).copy()
+        initial = AgentState(initial.position, initial.frame, nominal, initial.time)
     gain = mu_of(run) if mu is None else float(mu)
-    ideal = reconstruct(state_at(run, 0), gain, run["time"].values, max_step=max_step)
+    ideal = reconstruct(initial, gain, run["time"].values, max_step=max_step)
     ideal.attrs["source_scenario"] = str(run.attrs.get("scenario", ""))
     return ideal

@@ -26,10 +26,13 @@ def _quantity(text: str, dimension: Dimension, option: str) -> float:
               help="MMC gain, e.g. '0.001 /mm' or 1 (SI, 1/m); default: the result's scenario.")
 @click.option("--cell-size", default="100 mm", show_default=True, metavar="QUANTITY",
               help="Side of an occupancy-grid cell for the coverage figure.")
+@click.option("--speed", "speeds", multiple=True, metavar="QUANTITY",
+              help="Nominal speed of the ideal (once for both agents, or twice), e.g. "
+                   "'200 mm/s'; needed when the run's recorded speeds fluctuate.")
 @click.option("--max-step", default="10 ms", show_default=True, metavar="QUANTITY",
               help="Largest sub-step of the ideal's reduced integration.")
 def mmc_ideal_cmd(result: Path, out: Path | None, mu: str | None, cell_size: str,
-                  max_step: str) -> None:
+                  speeds: tuple[str, ...], max_step: str) -> None:
     """Compute the ideal MMC trajectory of RESULT (a two-agent run) and draw the six panels.
 
     Writes OUT/<name>_ideal.nc, OUT/<name>_panels.png (trajectories, phase plot, curvature,
@@ -41,7 +44,7 @@ def mmc_ideal_cmd(result: Path, out: Path | None, mu: str | None, cell_size: str
     from biosteer.analysis.mmc_ideal import ideal_for
     from biosteer.analysis.mmc_metrics import comparison_summary
     from biosteer.io.netcdf import load_result, save_result
-    from biosteer.units import INVERSE_LENGTH, LENGTH, TIME
+    from biosteer.units import INVERSE_LENGTH, LENGTH, SPEED, TIME
     from biosteer.viz.mmc import save_mmc_figures
 
     with user_errors():
@@ -49,7 +52,10 @@ def mmc_ideal_cmd(result: Path, out: Path | None, mu: str | None, cell_size: str
         gain = None if mu is None else _quantity(mu, INVERSE_LENGTH, "--mu")
         cell = _quantity(cell_size, LENGTH, "--cell-size")
         step = _quantity(max_step, TIME, "--max-step")
-        ideal = ideal_for(run, gain, max_step=step)
+        if len(speeds) > 2:
+            raise ValueError("--speed: give it once (both agents) or twice (one per agent)")
+        nominal = [_quantity(v, SPEED, "--speed") for v in speeds] or None
+        ideal = ideal_for(run, gain, speed=nominal, max_step=step)
         summary = comparison_summary(run, ideal)
     folder = out if out is not None else result.parent
     stem = result.stem
