@@ -26,6 +26,11 @@ Methods (one signature, ``integrate_reduced``):
     until the last update moves the scaled state by at most ``tol`` (default 1e-14); the
     iteration contracts by ``O(h^2)`` per pass, so the remaining solve error is far below
     ``tol``. Not converging in ``max_iter`` iterations raises ``ReducedDynamicsError``.
+
+    Measured drift ``max |E - E_0| / E_0`` after 1e5 steps at the paper's dt = 0.04 s
+    (``benchmarks/mmc_energy.py``): ~1e-14 on a typical orbit, 1e-13 to 2e-12 on orbits that
+    pass within a few centimetres of collision, where ``|y| -> 1`` magnifies the round-off of
+    the stored ``y`` in ``B(y)``: round-off, not truncation, in every case.
 ``"rk4"``
     classical fourth-order Runge-Kutta with the same step.
 ``"rk45"``
@@ -58,6 +63,7 @@ __all__ = [
     "ReducedTrajectory",
     "dg_step_scaled",
     "integrate_reduced",
+    "integrate_scaled",
     "poisson_factor",
     "reduced_rhs",
     "scaled_energy",
