@@ -79,3 +79,31 @@ def test_running_cleans_up_its_process_group(tmp_path: Path) -> None:
                  tmp_path / "sleep.log") as proc:
         assert proc.poll() is None
     assert proc.poll() is not None
+
+
+POSE_PROBE = """
+import json, sys, time
+from biosteer.runtime import dds
+from biosteer.runtime.lab import load_lab
+from biosteer.runtime.ros2_backend import DdsPoseSource
+lab = load_lab(sys.argv[1], ["dds.domain_id=" + sys.argv[2]])
+dds.configure(lab.dds)
+source = DdsPoseSource(lab.dds, [r.pose for r in lab.robots])
+end = time.time() + float(sys.argv[3])
+while time.time() < end:
+    p = source.latest()
+    print(json.dumps({"t": time.time(), "x": p.position.tolist(), "seen": p.valid.tolist()}),
+          flush=True)
+    time.sleep(0.1)
+"""
+"""A separate process printing every robot's pose (JSON lines) from the DDS pose topics."""
+
+
+def probe_poses(domain: int, seconds: float) -> list[dict[str, object]]:
+    """Run ``POSE_PROBE`` for ``seconds``; its samples (t UNIX s, x (n, 2) m, seen (n,))."""
+    import json
+
+    done = subprocess.run([sys.executable, "-c", POSE_PROBE, str(LAB), str(domain),
+                           str(seconds)], env=dds_env(domain), capture_output=True, text=True,
+                          timeout=seconds + 30, cwd=ROOT)
+    return [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]

@@ -81,7 +81,10 @@ class DdsConfig:
             '<CycloneDDS xmlns="https://cdds.io/config"><Domain Id="any"><General>'
             f"<Interfaces><NetworkInterface name={quoteattr(self.interface)}/></Interfaces>"
             f"<AllowMulticast>{multicast}</AllowMulticast></General>"
-            f"<Discovery>{discovery}</Discovery></Domain></CycloneDDS>"
+            f"<Discovery>{discovery}</Discovery>"
+            # a writer being deleted waits this long for acks from readers that may be dead
+            "<Internal><WriterLingerDuration>200 ms</WriterLingerDuration></Internal>"
+            "</Domain></CycloneDDS>"
         )
 
     def environment(self) -> dict[str, str]:

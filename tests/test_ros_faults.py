@@ -1,0 +1,107 @@
+"""Fault injection and process deaths, over real DDS on loopback between separate processes."""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_ros_procs import BIOSTEER, lab_args, probe_poses, running, stop, wait_for
+
+from biosteer.runtime.mcap_log import log_to_dataset, read_ticks
+
+PERIOD = 1.0 / 25.0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_faulty_pose_stream_never_yields_nan_and_stops_only_the_blind_robot(
+        tmp_path: Path) -> None:
+    domain = 121
+    faults = ["testbed.faults.drop=0.3", "testbed.faults.delay=0.03",
+              "testbed.faults.duplicate=0.1", "testbed.faults.reorder=0.1",
+              "testbed.faults.nan=0.05", 'testbed.faults.blackout=[["p3", 5.0, 7.0]]']
+    mcap = tmp_path / "faults.mcap"
+    with running([BIOSTEER, "testbed", *lab_args(domain, *faults), "--duration", "40"], domain,
+                 tmp_path / "testbed.log"), \
+            running([BIOSTEER, "deploy", *lab_args(domain), "--duration", "12", "--log",
+                     str(mcap)], domain, tmp_path / "deploy.log") as dep:
+        assert dep.wait(60) == 0, (tmp_path / "deploy.log").read_text()
+    ds = log_to_dataset(mcap)
+    v = ds["speed"].values
+    w = ds["turn_rate"].values
+    assert np.all(np.isfinite(v)) and np.all(np.isfinite(w)) and np.all(np.isfinite(
+        ds["position"].values))
+    assert np.all(np.abs(w) <= np.radians(60) + 1e-12)
+    age = ds["pose_age"].values
+    valid = ds["pose_valid"].values
+    p3 = 2
+    # stopped within 3 periods: any tick whose newest pose is older than 3 periods (plus the
+    # tick that notices it) sends zero
+    blind = age[:, p3] > 4 * PERIOD
+    assert blind.sum() >= 35, "the 2 s blackout of p3 should blind it for ~50 ticks"
+    assert np.all(v[blind, p3] == 0.0) and np.all(w[blind, p3] == 0.0)
+    assert np.all(~valid[blind, p3])
+    # and resumed after: p3 moves again at the end
+    last_blind = int(np.nonzero(blind)[0][-1])
+    assert np.all(v[last_blind + 5:, p3] > 0)
+    # the other robots, with 30 % of their poses dropped, keep going nearly all the time and
+    # stop exactly when their watchdog says their poses are stale (delays and holds under a
+    # loaded CPU can push a pose past 3 periods now and then)
+    others = np.delete(np.arange(8), p3)
+    assert np.mean(v[:, others] == 0.0) < 0.10
+    np.testing.assert_array_equal(v[:, others] == 0.0, ~valid[:, others])
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_killing_testbed_stops_the_loop_safely(tmp_path: Path) -> None:
+    domain = 122
+    mcap = tmp_path / "lost.mcap"
+    with running([BIOSTEER, "testbed", *lab_args(domain), "--duration", "60"], domain,
+                 tmp_path / "testbed.log") as testbed, \
+            running([BIOSTEER, "deploy", *lab_args(domain), "--duration", "60", "--log",
+                     str(mcap)], domain, tmp_path / "deploy.log") as dep:
+        wait_for(lambda: mcap.exists() and len(read_ticks(mcap)[1]) > 50, 60, "ticks logged")
+        stop(testbed, signal.SIGKILL)
+        killed = time.time()
+        code = dep.wait(30)
+        exited = time.time()
+    assert code == 3, (tmp_path / "deploy.log").read_text()
+    assert "no fresh pose" in (tmp_path / "deploy.log").read_text()
+    assert exited - killed < 8  # 2 s without poses, then stop and shut down
+    _, ticks = read_ticks(mcap)
+    last = ticks[-1]
+    assert all(s == 0.0 for s in last.forward_speed) and all(r == 0.0 for r in last.turn_rate)
+    assert not any(last.pose_valid)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_sigkilled_deploy_leaves_robots_stopped_and_its_log_readable(tmp_path: Path) -> None:
+    domain = 123
+    mcap = tmp_path / "killed.mcap"
+    with running([BIOSTEER, "testbed", *lab_args(domain), "--duration", "60"], domain,
+                 tmp_path / "testbed.log"), \
+            running([BIOSTEER, "deploy", *lab_args(domain), "--duration", "60", "--log",
+                     str(mcap)], domain, tmp_path / "deploy.log") as dep:
+        wait_for(lambda: mcap.exists() and len(read_ticks(mcap)[1]) > 100, 60, "ticks logged")
+        time.sleep(1.3)
+        stop(dep, signal.SIGKILL)
+        killed = time.time()
+        samples = probe_poses(domain, 4.0)
+    # the log of the killed process reads up to its last second
+    meta, ticks = read_ticks(mcap)
+    assert "lab" in meta and len(ticks) > 100
+    last_stamp = ticks[-1].stamp.to_seconds()
+    assert killed - last_stamp < 1.0, f"lost {killed - last_stamp:.2f} s of log"
+    ds = log_to_dataset(mcap)
+    assert ds.sizes["time"] == len(ticks)
+    # the test-bed's own command timeout (0.5 s) has stopped every robot: poses stand still
+    late = [s for s in samples if s["t"] > killed + 1.0 and all(s["seen"])]
+    assert len(late) >= 10
+    first, final = np.asarray(late[0]["x"]), np.asarray(late[-1]["x"])
+    moved = np.linalg.norm(final - first, axis=1)
+    assert np.all(moved < 0.01), f"robots still moving after deploy died: {moved}"
