@@ -35,6 +35,7 @@ from biosteer.sweeps import (
 from biosteer.sweeps.figures import save_sweep_figures
 from biosteer.sweeps.metrics import time_to_align
 from biosteer.sweeps.runner import plan_batches
+from biosteer.sweeps.store import RunResult, chunk_shape
 
 SMALL = """
 name = "small"
@@ -292,7 +293,7 @@ def test_a_store_of_another_sweep_is_not_resumed(tmp_path):
         SweepStore(other, tmp_path / "out")
     store = SweepStore(sweep, tmp_path / "out")
     with pytest.raises(ValueError, match="already written"):
-        store.write(0, {name: 0 for name in METRICS}, 0.0)
+        store.write([RunResult(0, {name: 0 for name in METRICS}, 0.0)])
 
 
 def _sweep_process(path: Path, out: Path) -> subprocess.Popen:
@@ -429,3 +430,24 @@ def test_a_sweep_on_a_separate_scheduler_survives_a_killed_worker(tmp_path, dask
     ds = open_results(out)
     assert_store_equals(ds, sweep, serial_metrics(sweep))
     assert (ds["session"] == 0).all()
+
+
+def test_store_chunks_hold_whole_trailing_dimensions_and_rewrites_keep_other_runs(tmp_path):
+    assert chunk_shape((4, 3, 5), runs=20) == (1, 3, 5)
+    assert chunk_shape((4, 3, 5), runs=1) == (1, 1, 1)
+    assert chunk_shape((7,), runs=1024) == (7,)
+    sweep = load_sweep(small_sweep(tmp_path, duration="1 s", replicates=1))
+    store = SweepStore(sweep, tmp_path / "out")
+    metrics = {name: METRICS[name].dtype(1) for name in METRICS}
+    store.write([RunResult(4, {**metrics, "final_contrast": 0.25}, 1.5)])
+    store.write([RunResult(1, {**metrics, "final_contrast": 0.5}, 2.5),
+                 RunResult(2, {**metrics, "final_contrast": 0.75}, 3.5)])
+    with pytest.raises(ValueError, match="twice"):
+        store.write([RunResult(3, metrics, 0.0), RunResult(3, metrics, 0.0)])
+    ds = open_results(tmp_path / "out")
+    flat = ds["final_contrast"].values.reshape(-1)
+    assert list(np.nonzero(ds["done"].values.reshape(-1))[0]) == [1, 2, 4]
+    assert flat[[1, 2, 4]].tolist() == [0.5, 0.75, 0.25]
+    assert np.isnan(flat[[0, 3, 5]]).all()
+    assert ds["run_seconds"].values.reshape(-1)[4] == 1.5
+    assert SweepStore(sweep, tmp_path / "out").pending() == [0, 3, 5]

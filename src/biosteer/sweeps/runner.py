@@ -25,7 +25,7 @@ import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import xarray as xr
@@ -37,7 +37,7 @@ from biosteer.scenarios.spec import Scenario, loads_scenario
 from biosteer.simulate.engine import n_steps_for
 from biosteer.sweeps.metrics import MetricSettings, summarise
 from biosteer.sweeps.spec import Sweep
-from biosteer.sweeps.store import SweepStore
+from biosteer.sweeps.store import RunResult, SweepStore
 
 TASK_SECONDS = 0.25
 """Target work per Dask task, s (FIELD-NOTES: tasks should be >= ~100 ms)."""
@@ -71,15 +71,6 @@ class SummaryRecorder:
         coords = {"time": ("time", np.asarray(self._time), {"units": "s"}),
                   "agent": np.arange(self._n)}
         return xr.Dataset(data, coords=coords, attrs=dict(attrs))
-
-
-class RunResult(NamedTuple):
-    """What a worker sends back for one run."""
-
-    run_index: int
-    metrics: dict[str, Any]
-    seconds: float
-    trajectory: xr.Dataset | None
 
 
 def run_one(index: int, scenario_toml: str, settings: MetricSettings, keep: bool
@@ -167,14 +158,13 @@ class _Writer:
         self.store, self.report, self.progress = store, report, progress
 
     def results(self, results: Sequence[RunResult]) -> None:
-        for r in results:
-            if self.store.is_done(r.run_index):
-                continue
-            with _sigint_held():
-                self.store.write(r.run_index, r.metrics, r.seconds, r.trajectory)
-                self.report.written += 1
-            if self.progress is not None:
-                self.progress(self.report.done, self.report.total)
+        fresh = [r for r in results if not self.store.is_done(r.run_index)]
+        with _sigint_held():
+            self.store.write(fresh)
+            self.report.written += len(fresh)
+        if self.progress is not None:
+            for done in range(self.report.done - len(fresh) + 1, self.report.done + 1):
+                self.progress(done, self.report.total)
 
     def failure(self, batch: Sequence[int], error: BaseException) -> None:
         for index in batch:
@@ -200,7 +190,7 @@ def run_sweep(
         ``LocalCluster`` on 127.0.0.1 with ``workers`` single-threaded worker processes.
     workers : worker processes of the local cluster; 0 runs in this process, without Dask.
     dashboard : address for the local cluster's dashboard (``127.0.0.1:8787``); None: none.
-    progress : called as ``progress(done, total)`` once at the start and after each run written.
+    progress : called as ``progress(done, total)`` at the start and once per run written.
 
     Returns
     -------

@@ -4,22 +4,24 @@ Layout of ``OUT/results.zarr`` (readable with ``xarray.open_zarr``): dimensions
 ``sweep.dims`` (one per grid parameter, or ``sample`` for a random sweep, then
 ``replicate``); one variable per metric; ``done`` (bool), ``session`` (int, which invocation
 of the sweep wrote the run, -1 = not yet), ``run_seconds`` (worker time of the run, s) and
-``seed`` (the run's scenario seed). Every array is chunked one run per chunk, so a run's
-write touches only its own chunk files, each written atomically by Zarr's local store, and
-its ``done`` flag is written last: a run is either complete and flagged or absent. Not-done
-runs read as NaN (floats), -1 (``n_groups``) or False (``split``).
+``seed`` (the run's scenario seed). Not-done runs read as NaN (floats), -1 (``n_groups``) or
+False (``split``).
 
-Kept trajectories go to ``OUT/runs/run-<index>.nc`` (``biosteer.io.netcdf``) before the run
-is flagged. Only the sweep's client writes, so no two processes touch one chunk.
+Lossless: results are written as they arrive, each chunk file replaced atomically (Zarr's
+local store writes a temporary file and renames it), the ``done`` flags after the values they
+certify; so after any crash a run is either complete and flagged or not flagged, and a
+re-run redoes only the latter. Kept trajectories go to ``OUT/runs/run-<index>.nc``
+(``biosteer.io.netcdf``, also atomic) before their runs are flagged. Only the sweep's client
+writes, so no two processes ever rewrite one chunk.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
-from collections.abc import Mapping
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 import xarray as xr
@@ -31,6 +33,8 @@ from biosteer.sweeps.spec import Sweep
 
 STORE = "results.zarr"
 RUNS = "runs"
+CHUNK_RUNS = 1024
+"""Runs per chunk of the store's arrays."""
 _FILL: dict[type, Any] = {np.float64: np.nan, np.int64: -1, np.bool_: False}
 
 
@@ -83,11 +87,46 @@ def template(sweep: Sweep) -> xr.Dataset:
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
+class RunResult(NamedTuple):
+    """One finished run, as a worker sends it back.
+
+    Attributes
+    ----------
+    run_index : flat index of the run in the sweep.
+    metrics : metric name -> value (``biosteer.sweeps.metrics.summarise``).
+    seconds : wall time of the run on its worker, s.
+    trajectory : the full result Dataset when the sweep keeps trajectories, else None.
+    """
+
+    run_index: int
+    metrics: dict[str, Any]
+    seconds: float
+    trajectory: xr.Dataset | None = None
+
+
+def chunk_shape(shape: tuple[int, ...], runs: int = CHUNK_RUNS) -> tuple[int, ...]:
+    """Chunks of at most ``runs`` runs, whole along the trailing dimensions first (runs that
+    follow each other in C order, as tasks do, share chunks).
+
+    >>> chunk_shape((4, 3, 5), runs=20)
+    (1, 3, 5)
+    """
+    chunks = []
+    room = runs
+    for size in reversed(shape):
+        take = max(1, min(size, room))
+        chunks.append(take)
+        room = max(1, room // take)
+    return tuple(reversed(chunks))
+
+
 class SweepStore:
     """The results of one sweep in ``out`` (created on first use, resumed afterwards).
 
     Opening it starts a new *session*: the runs written through this object are stamped with
-    its number. Use one ``SweepStore`` per invocation, in the one process that writes.
+    its number. Use one ``SweepStore`` per invocation, in the one process that writes. The
+    store's arrays are mirrored in memory (a few numbers per run); a write updates the mirror
+    and rewrites the chunks it touched, the ``done`` chunks last.
     """
 
     def __init__(self, sweep: Sweep, out: str | os.PathLike[str]) -> None:
@@ -108,7 +147,10 @@ class SweepStore:
             )
         self.session = int(self._root.attrs.get("sessions") or 0)
         self._root.attrs["sessions"] = self.session + 1
-        self._done = np.asarray(self._root["done"][...], dtype=bool).reshape(-1)
+        self._names = (*sweep.metrics.selected, "run_seconds", "session")
+        self._mirror = {name: np.asarray(self._root[name][...])
+                        for name in (*self._names, "done")}
+        self._chunks = tuple(self._root["done"].chunks)
 
     def _create(self) -> None:
         """Write the template under a temporary name and rename it: a store that exists is
@@ -118,46 +160,60 @@ class SweepStore:
         if tmp.exists():
             shutil.rmtree(tmp)
         ds = template(self.sweep)
-        chunks = (1,) * len(self.sweep.dims)
+        chunks = chunk_shape(self.sweep.shape)
         encoding = {name: {"chunks": chunks} for name in ds.data_vars}
         ds.to_zarr(str(tmp), mode="w", encoding=encoding, consolidated=False)
         os.replace(tmp, self.path)
 
     @property
     def n_done(self) -> int:
-        return int(self._done.sum())
+        return int(self._mirror["done"].sum())
 
     def pending(self) -> list[int]:
         """Flat indices of the runs not yet done, in order."""
-        return [int(i) for i in np.nonzero(~self._done)[0]]
+        return [int(i) for i in np.nonzero(~self._mirror["done"].reshape(-1))[0]]
 
     def is_done(self, index: int) -> bool:
-        return bool(self._done[index])
+        return bool(self._mirror["done"].reshape(-1)[index])
 
-    def write(self, index: int, metrics: Mapping[str, Any], seconds: float,
-              trajectory: xr.Dataset | None = None) -> None:
-        """Record run ``index``: its trajectory file, its metrics, then its ``done`` flag.
+    def write(self, results: Sequence[RunResult]) -> None:
+        """Record finished runs: their trajectory files, then their metrics, then their
+        ``done`` flags.
 
         Raises
         ------
-        ValueError if the run is already done (a run is written exactly once) or the metrics
-        are not the sweep's.
+        ValueError if a run is already done (a run is written exactly once) or its metrics
+        are not the sweep's; nothing is written then.
         """
         from biosteer.io.netcdf import save_result
 
-        if self._done[index]:
-            raise ValueError(f"run {index}: already written")
-        if set(metrics) != set(self.sweep.metrics.selected):
-            raise ValueError(f"run {index}: metrics {sorted(metrics)} are not the sweep's")
-        where = self.sweep.run(index).position
-        if trajectory is not None:
-            save_result(trajectory, trajectory_path(self.out, index))
-        for name, value in metrics.items():
-            self._root[name][where] = value
-        self._root["run_seconds"][where] = seconds
-        self._root["session"][where] = self.session
-        self._root["done"][where] = True
-        self._done[index] = True
+        wanted = set(self.sweep.metrics.selected)
+        if len({r.run_index for r in results}) != len(results):
+            raise ValueError("results: a run appears twice")
+        for r in results:
+            if self.is_done(r.run_index):
+                raise ValueError(f"run {r.run_index}: already written")
+            if set(r.metrics) != wanted:
+                raise ValueError(f"run {r.run_index}: metrics {sorted(r.metrics)} are not "
+                                 f"the sweep's")
+        touched = set()
+        for r in results:
+            if r.trajectory is not None:
+                save_result(r.trajectory, trajectory_path(self.out, r.run_index))
+            where = self.sweep.run(r.run_index).position
+            values = {**r.metrics, "run_seconds": r.seconds, "session": self.session}
+            for name in self._names:
+                self._mirror[name][where] = values[name]
+            touched.add(tuple(i // c for i, c in zip(where, self._chunks, strict=True)))
+        for names in (self._names, ("done",)):
+            if names == ("done",):
+                for r in results:
+                    self._mirror["done"][self.sweep.run(r.run_index).position] = True
+            for chunk in sorted(touched):
+                region = tuple(slice(i * c, (i + 1) * c)
+                               for i, c in zip(chunk, self._chunks, strict=True))
+                for name in names:
+                    self._root[name][region] = self._mirror[name][region]
 
 
 def open_results(out: str | os.PathLike[str]) -> xr.Dataset:
