@@ -36,6 +36,8 @@ from biosteer.units import ANGLE, FREQUENCY, LENGTH, SPEED, TIME, TURN_RATE
 
 BACKENDS = ("kinematic", "mujoco")
 PREDATOR_MODES = ("path", "pursue", "keyboard")
+START_MARGIN = 1.0
+"""m: the arena always holds the start positions with this much room to every wall."""
 
 
 def _check(cond: bool, message: str) -> None:
@@ -117,6 +119,8 @@ class PredatorConfig:
     start_time : s, the predator waits until then (0).
     waypoints : ((x, y), ...) m, the path of mode "path".
     pass_radius : m, see mode "pursue" (0.3 m).
+    standoff : m, the scripted predator waits while a flock robot's centre is closer than
+        this within 30 deg of its heading, as the person driving it did not ram robots (0.7 m).
     visible_to_flock : bool, whether the flock's law counts the predator as a neighbour
         (false: it is seen by the sonars only).
     """
@@ -129,6 +133,7 @@ class PredatorConfig:
     start_time: float = field(default=0.0, metadata={"unit": TIME})
     waypoints: tuple[tuple[float, float], ...] = field(default=(), metadata={"unit": LENGTH})
     pass_radius: float = field(default=0.3, metadata={"unit": LENGTH})
+    standoff: float = field(default=0.7, metadata={"unit": LENGTH})
     visible_to_flock: bool = False
 
     def __post_init__(self) -> None:
@@ -149,6 +154,8 @@ class PredatorConfig:
                "waypoints: mode 'path' needs at least one waypoint")
         _check(_finite(self.pass_radius) and self.pass_radius > 0,
                f"pass_radius: must be > 0 m, got {self.pass_radius!r}")
+        _check(_finite(self.standoff) and self.standoff >= 0,
+               f"standoff: must be >= 0 m, got {self.standoff!r}")
         _check(isinstance(self.visible_to_flock, bool),
                f"visible_to_flock: must be true or false, got {self.visible_to_flock!r}")
 
@@ -169,6 +176,8 @@ class TestbedConfig:
     arena_centre : (x, y) m, or omitted: the centre of the robots' start positions.
     body_radius : m, each robot is a disc of this radius for contacts and sonar echoes in the
         kinematic backend (the P3-DX swing radius, 0.26 m).
+    min_separation : m, randomised starts are redrawn until every pair of robots is at least
+        this far apart (0.6 m: discs of the swing radius do not touch).
     turn_rate_max : rad/s, ``omega_sat`` (50 deg/s).
     sonar_trigger : m, avoidance threshold (0.30 m).
     sonar_avoid : bool, sonar avoidance on (true).
@@ -185,6 +194,7 @@ class TestbedConfig:
     arena: tuple[float, float] = field(default=(8.0, 8.0), metadata={"unit": LENGTH})
     arena_centre: tuple[float, float] | None = field(default=None, metadata={"unit": LENGTH})
     body_radius: float = field(default=PIONEER_3DX.swing_radius, metadata={"unit": LENGTH})
+    min_separation: float = field(default=0.6, metadata={"unit": LENGTH})
     turn_rate_max: float = field(default=math.radians(50.0), metadata={"unit": TURN_RATE})
     sonar_trigger: float = field(default=0.30, metadata={"unit": LENGTH})
     sonar_avoid: bool = True
@@ -214,6 +224,8 @@ class TestbedConfig:
             f"arena_centre: expected (x, y) in metres, got {self.arena_centre!r}")
         _check(_finite(self.body_radius) and self.body_radius > 0,
                f"body_radius: must be > 0 m, got {self.body_radius!r}")
+        _check(_finite(self.min_separation) and self.min_separation >= 0,
+               f"min_separation: must be >= 0 m, got {self.min_separation!r}")
         _check(_finite(self.turn_rate_max) and self.turn_rate_max > 0,
                f"turn_rate_max: must be > 0 rad/s, got {self.turn_rate_max!r}")
         _check(_finite(self.sonar_trigger) and self.sonar_trigger >= 0,
@@ -235,18 +247,24 @@ class TestbedConfig:
         """(x_min, x_max, y_min, y_max), m: the inner faces of the walls.
 
         ``start`` ((n, 2) m) centres the arena on the start positions when ``arena_centre``
-        is omitted.
+        is omitted; the arena grows, if needed, to hold them with ``START_MARGIN`` to spare.
         """
-        if self.arena_centre is not None:
-            cx, cy = self.arena_centre
-        elif start is not None and len(start):
+        w, h = self.arena
+        if start is not None and len(start):
             import numpy as np
 
             pts = np.asarray(start, dtype=float).reshape(-1, 2)
-            cx, cy = (0.5 * (pts.min(axis=0) + pts.max(axis=0))).tolist()
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            if self.arena_centre is None:
+                cx, cy = (0.5 * (lo + hi)).tolist()
+            else:
+                cx, cy = self.arena_centre
+            w = float(max(w, 2 * max(hi[0] - cx, cx - lo[0]) + 2 * START_MARGIN))
+            h = float(max(h, 2 * max(hi[1] - cy, cy - lo[1]) + 2 * START_MARGIN))
+        elif self.arena_centre is not None:
+            cx, cy = self.arena_centre
         else:
             cx, cy = 0.0, 0.0
-        w, h = self.arena
         return (cx - 0.5 * w, cx + 0.5 * w, cy - 0.5 * h, cy + 0.5 * h)
 
 

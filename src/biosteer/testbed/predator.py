@@ -2,8 +2,10 @@
 
 In the paper a person drove it by hand towards the flock and slowly through it. Here it is
 scripted by default: mode "path" follows waypoints; mode "pursue" waits until ``start_time``,
-heads for the flock's centre (it can see the flock on the motion capture, as the person
-could) and carries straight on once within ``pass_radius`` of it, passing through the flock.
+heads for the flock's centre (it sees the flock on the motion capture, as the person could)
+and carries straight on once within ``pass_radius`` of it, passing through the flock. Met
+head-on, the robots on either side of its path turn away from it to either side: the flock
+splits. The scripted pilot never rams: it waits while a robot is within ``standoff`` ahead.
 Mode "keyboard" drives it live from the terminal (w/s: faster/slower, a/d: turn left/right,
 space: stop).
 
@@ -31,6 +33,8 @@ TURN_RATE_MAX = math.radians(60.0)
 """rad/s: the scripted driver's largest turning rate."""
 WAYPOINT_RADIUS = 0.1
 """m: a waypoint counts as reached this close."""
+STANDOFF_CONE = math.radians(30.0)
+"""rad: half-angle ahead of the predator in which ``standoff`` applies."""
 
 
 def steer_towards(position: FloatArray, heading: float, target: FloatArray) -> float:
@@ -76,6 +80,8 @@ class PredatorDriver:
             return self._keyboard()
         if t < cfg.start_time:
             return 0.0, 0.0
+        if self._blocked(position, heading, flock):
+            return 0.0, 0.0
         if cfg.mode == "path":
             while self._waypoint < len(cfg.waypoints) and np.hypot(
                     *(np.asarray(cfg.waypoints[self._waypoint]) - position)) < WAYPOINT_RADIUS:
@@ -84,12 +90,20 @@ class PredatorDriver:
                 return 0.0, 0.0
             target = np.asarray(cfg.waypoints[self._waypoint], dtype=float)
             return cfg.speed, steer_towards(position, heading, target)
-        centre = np.asarray(flock, dtype=float).mean(axis=0)
+        flock = np.asarray(flock, dtype=float)
+        centre = flock.mean(axis=0)
         if not self._passing and np.hypot(*(centre - position)) < cfg.pass_radius:
             self._passing = True
         if self._passing:
             return cfg.speed, 0.0
         return cfg.speed, steer_towards(position, heading, centre)
+
+    def _blocked(self, position: FloatArray, heading: float, flock: FloatArray) -> bool:
+        """Whether a flock robot is within ``standoff`` ahead (the pilot waits for it)."""
+        delta = np.asarray(flock, dtype=float) - np.asarray(position, dtype=float)
+        dist = np.hypot(delta[:, 0], delta[:, 1])
+        bearing = wrap_angle(np.arctan2(delta[:, 1], delta[:, 0]) - heading)
+        return bool(np.any((dist < self.config.standoff) & (np.abs(bearing) < STANDOFF_CONE)))
 
     def _keyboard(self) -> tuple[float, float]:
         step_v, step_w = 0.05 * self.config.speed / 0.1, math.radians(10.0)
