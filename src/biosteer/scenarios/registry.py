@@ -33,6 +33,7 @@ def _load_builtins() -> None:
     _loaded = True
     from biosteer.scenarios import (  # noqa: F401
         mmc,
+        testbed,
         tva,
     )
 
