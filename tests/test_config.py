@@ -21,7 +21,8 @@ from biosteer.units import (
     [("60 mm/s", SPEED, 0.06), ("200 mm/s", SPEED, 0.2), ("1 Hz", FREQUENCY, 1.0),
      ("0.001 /mm", INVERSE_LENGTH, 1.0), ("1e-15 mm^-6 s^3", DISSIPATION_GAIN, 1e3),
      ("50 deg/s", TURN_RATE, 0.8726646259971648), ("300 mm", LENGTH, 0.3), (0.5, SPEED, 0.5),
-     ("2 m*s^-1", SPEED, 2.0), ("1 /s", FREQUENCY, 1.0)],
+     ("2 m*s^-1", SPEED, 2.0), ("1 /s", FREQUENCY, 1.0),
+     ("1.5", SPEED, 1.5)],
 )
 def test_paper_units_convert_to_si(text, dim, si):
     assert to_si(text, dim) == pytest.approx(si, rel=1e-12)

@@ -139,6 +139,8 @@ def to_si(value: object, dimension: Dimension, field: str = "value") -> float:
     if match is None:
         raise UnitError(f"{field}: cannot read a number from {value!r}")
     number = float(match.group(1))
+    if not match.group(2).strip():
+        return number  # "1.5" written as a string: SI, like a bare number
     try:
         scale, length, time = _parse_units(match.group(2), value)
     except UnitError as err:
