@@ -414,14 +414,9 @@ def chassis_contacts(data: mujoco.MjData, index: ModelIndex) -> list[tuple[int, 
     candidates = np.nonzero(solid[:, 0] & solid[:, 1])[0]  # usually empty: wheels on the floor
     if candidates.size == 0:
         return []
-    depth = data.contact.dist[:ncon]
-    pairs: list[tuple[int, int]] = []
-    for k in candidates:
-        if depth[k] > 0.0:
-            continue
-        a, b = (int(g) for g in index.owner[geoms[k]])
-        if a >= 0 and b >= 0:
-            pairs.append((min(a, b), max(a, b)))
-        elif a >= 0 or b >= 0:
-            pairs.append((max(a, b), -1))
-    return pairs
+    touching = candidates[data.contact.dist[candidates] <= 0.0]
+    own = index.owner[geoms[touching]]
+    low, high = own.min(axis=1), own.max(axis=1)
+    first = np.where(low < 0, high, low)  # a wall (-1) goes second
+    second = np.where(low < 0, -1, high)
+    return sorted(set(zip(first.tolist(), second.tolist(), strict=True)))
