@@ -1,0 +1,259 @@
+"""Numba kernels of the exact uniform-grid K-nearest-neighbour search.
+
+Imported lazily (by ``biosteer.neighbours.grid`` and the large-flock engine), never at
+``import biosteer``. The grid is stored as a counting sort: cell ``c`` holds the agents
+``cell_items[cell_start[c]:cell_start[c + 1]]`` (increasing agent slot). Cell coordinates are
+``q_a = floor((r_a - origin_a) * inv_h)`` clipped to ``[0, dims_a)``; a 2D grid is a 3D grid
+with ``dims[2] = 1``.
+
+Exactness. Candidates are ranked by ``(sqrt(d2), id)`` with ``d2`` summed over the axes in
+order, exactly as the reference (scipy's cKDTree, then a lexicographic sort by distance and
+index) ranks them. The square root is only taken for candidates whose ``d2`` can still enter
+the list. A cell is skipped only when a lower bound on the distance of every agent it can
+hold (its gap to the query point, less a rounding margin) exceeds the current K-th distance
+by a relative 1e-12, so pruning never changes the result.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from biosteer.neighbours.numba_cache import configure_cache
+
+configure_cache()
+
+import numba as nb  # noqa: E402  (the cache folder must be set before numba is imported)
+
+#: relative slack on the K-th distance when a cell is pruned
+PRUNE_SLACK = 1e-12
+
+
+@nb.njit(cache=True)
+def bin_agents(position, origin, inv_h, dims, cell_start, cell_items):
+    """Counting sort of the agents into cells; returns ``sum_c count_c^2`` (occupancy seen).
+
+    position : (n, d) float; origin : (3,) float; inv_h : float, 1/m; dims : (3,) int;
+    cell_start : (prod(dims) + 1,) int, written; cell_items : (n,) int, written.
+    """
+    n, d = position.shape
+    ncells = cell_start.shape[0] - 1
+    cell_start[:] = 0
+    cell_of = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        c = 0
+        for a in range(3):
+            q = 0
+            if a < d:
+                f = math.floor((position[i, a] - origin[a]) * inv_h)
+                q = int(min(max(f, 0.0), dims[a] - 1.0))
+            c = c * dims[a] + q
+        cell_of[i] = c
+        cell_start[c] += 1
+    seen = 0
+    for c in range(ncells):
+        seen += cell_start[c] * cell_start[c]
+    for c in range(1, ncells):
+        cell_start[c] += cell_start[c - 1]
+    for i in range(n - 1, -1, -1):
+        c = cell_of[i]
+        cell_start[c] -= 1
+        cell_items[cell_start[c]] = i
+    cell_start[ncells] = n
+    return seen
+
+
+@nb.njit(cache=True)
+def _gap(q, f):
+    """Distance (cell units) from coordinate ``f`` to cell ``q``, 0 inside."""
+    if f < q:
+        return q - f
+    if f > q + 1.0:
+        return f - (q + 1.0)
+    return 0.0
+
+
+@nb.njit(cache=True)
+def _cell_coord(f, dim):
+    return int(min(max(math.floor(f), 0.0), dim - 1.0))
+
+
+@nb.njit(cache=True)
+def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, dims, inv_h,
+              margin, out_slot, out_key, row0):
+    """Top ``kk`` (by ``(distance, id)``) of the slots ``i0 <= i < i1``.
+
+    Parameters
+    ----------
+    warm : (n, m) int slots to start from, or an empty (0, m) array: a cold search. A row
+        must hold m >= kk distinct other agents, or a -1 (that row is searched cold). It may
+        be the array ``out_slot`` itself (a row is read before it is written).
+    position : (n, d) float, metres; ids : (n,) int, agent index used to break ties.
+    cell_start, cell_items, origin, dims, inv_h, margin : the grid (see ``bin_agents``).
+    out_slot : (rows, kk) int, row ``i - row0`` receives slot ``i``'s neighbours.
+    out_key : (rows, kk) float, their distances (m), or an empty (0, kk) array (not kept).
+    row0 : int, first row (0 when the outputs cover every slot).
+
+    Returns
+    -------
+    float : sum of the K-th distances of the rows (m).
+
+    Every candidate is handled inline: numba would count references on every call that
+    passes arrays, which costs more than the distance itself.
+    """
+    d = position.shape[1]
+    bkey = np.empty(kk)
+    bd2 = np.empty(kk)
+    bid = np.empty(kk, dtype=np.int64)
+    bslot = np.empty(kk, dtype=np.int64)
+    have_warm = warm.shape[0] == position.shape[0] and warm.shape[1] >= kk
+    slack = (1.0 + PRUNE_SLACK) * inv_h
+    total = 0.0
+    for i in range(i0, i1):
+        x0 = position[i, 0]
+        x1 = position[i, 1]
+        x2 = position[i, 2] if d == 3 else 0.0
+        f0 = (x0 - origin[0]) * inv_h
+        f1 = (x1 - origin[1]) * inv_h
+        f2 = (x2 - origin[2]) * inv_h if d == 3 else 0.5
+        # a warm row of kk distinct other agents bounds the K-th distance: candidates beyond
+        # it cannot enter the list, and one block of cells covers the bound
+        lim = math.inf
+        if have_warm:
+            for t in range(warm.shape[1]):
+                j = warm[i, t]
+                if j < 0:
+                    lim = math.inf
+                    break
+                dx = x0 - position[j, 0]
+                dy = x1 - position[j, 1]
+                d2 = dx * dx + dy * dy
+                if d == 3:
+                    dz = x2 - position[j, 2]
+                    d2 += dz * dz
+                lim = d2 if t == 0 else max(lim, d2)
+            lim *= 1.0 + 1e-14
+        bound = math.sqrt(lim)
+        cnt = 0
+        c0 = _cell_coord(f0, dims[0])
+        c1 = _cell_coord(f1, dims[1])
+        c2 = _cell_coord(f2, dims[2])
+        ring = -1 if lim < math.inf else 0
+        while True:
+            if ring < 0:
+                reach = bound * slack + 2.0 * margin + 1e-300
+                lo0 = _cell_coord(f0 - reach, dims[0])
+                hi0 = _cell_coord(f0 + reach, dims[0])
+                lo1 = _cell_coord(f1 - reach, dims[1])
+                hi1 = _cell_coord(f1 + reach, dims[1])
+                lo2 = _cell_coord(f2 - reach, dims[2])
+                hi2 = _cell_coord(f2 + reach, dims[2])
+            else:
+                lo0 = max(c0 - ring, 0)
+                hi0 = min(c0 + ring, dims[0] - 1)
+                lo1 = max(c1 - ring, 0)
+                hi1 = min(c1 + ring, dims[1] - 1)
+                lo2 = max(c2 - ring, 0)
+                hi2 = min(c2 + ring, dims[2] - 1)
+            for q0 in range(lo0, hi0 + 1):
+                g0 = _gap(q0, f0)
+                e0 = abs(q0 - c0)
+                for q1 in range(lo1, hi1 + 1):
+                    g1 = _gap(q1, f1)
+                    e1 = max(e0, abs(q1 - c1))
+                    for q2 in range(lo2, hi2 + 1):
+                        if ring > 0 and max(e1, abs(q2 - c2)) < ring:
+                            continue
+                        if lim < math.inf:
+                            g2 = _gap(q2, f2)
+                            thr = bound * slack + 2.0 * margin + 1e-300
+                            if g0 * g0 + g1 * g1 + g2 * g2 > thr * thr:
+                                continue
+                        c = (q0 * dims[1] + q1) * dims[2] + q2
+                        for t in range(cell_start[c], cell_start[c + 1]):
+                            j = cell_items[t]
+                            if j == i:
+                                continue
+                            dx = x0 - position[j, 0]
+                            dy = x1 - position[j, 1]
+                            d2 = dx * dx + dy * dy
+                            if d == 3:
+                                dz = x2 - position[j, 2]
+                                d2 += dz * dz
+                            if d2 > lim:
+                                continue
+                            s = math.sqrt(d2)
+                            ident = ids[j]
+                            p = cnt
+                            while p > 0 and (s < bkey[p - 1]
+                                             or (s == bkey[p - 1] and ident < bid[p - 1])):
+                                p -= 1
+                            if p >= kk or (p > 0 and bid[p - 1] == ident):
+                                continue
+                            for u in range(cnt if cnt < kk else kk - 1, p, -1):
+                                bkey[u] = bkey[u - 1]
+                                bd2[u] = bd2[u - 1]
+                                bid[u] = bid[u - 1]
+                                bslot[u] = bslot[u - 1]
+                            bkey[p] = s
+                            bd2[p] = d2
+                            bid[p] = ident
+                            bslot[p] = j
+                            if cnt < kk:
+                                cnt += 1
+                            if cnt == kk:
+                                lim = bd2[kk - 1] * (1.0 + 1e-14)
+                                bound = bkey[kk - 1]
+            if ring < 0:
+                break
+            # stop once every cell beyond the visited block is farther than the K-th
+            gap = math.inf
+            if c0 - ring > 0:
+                gap = min(gap, f0 - (c0 - ring))
+            if c0 + ring < dims[0] - 1:
+                gap = min(gap, (c0 + ring + 1.0) - f0)
+            if c1 - ring > 0:
+                gap = min(gap, f1 - (c1 - ring))
+            if c1 + ring < dims[1] - 1:
+                gap = min(gap, (c1 + ring + 1.0) - f1)
+            if c2 - ring > 0:
+                gap = min(gap, f2 - (c2 - ring))
+            if c2 + ring < dims[2] - 1:
+                gap = min(gap, (c2 + ring + 1.0) - f2)
+            if gap == math.inf:
+                break
+            if cnt == kk and gap - 2.0 * margin > bound * slack:
+                break
+            ring += 1
+        r = i - row0
+        for t in range(kk):
+            out_slot[r, t] = bslot[t] if t < cnt else -1
+        if out_key.shape[0] > 0:
+            for t in range(kk):
+                out_key[r, t] = bkey[t] if t < cnt else math.inf
+        total += bkey[kk - 1] if cnt == kk else 0.0
+    return total
+
+
+@nb.njit(cache=True, parallel=True)
+def knn_all(position, ids, cell_start, cell_items, origin, dims, inv_h, margin, kk, warm,
+            out_slot, out_key, nchunk):
+    """``knn_range`` over all slots, ``nchunk`` work units shared among the threads.
+
+    Returns the sum over agents of the K-th distance (m), for choosing the next cell size.
+    """
+    n = position.shape[0]
+    nchunk = max(min(n, nchunk), 1)
+    per = (n + nchunk - 1) // nchunk
+    kth = np.zeros(nchunk)
+    for ch in nb.prange(nchunk):
+        kth[ch] = knn_range(ch * per, min(n, (ch + 1) * per), kk, warm, position, ids,
+                            cell_start, cell_items, origin, dims, inv_h, margin, out_slot,
+                            out_key, 0)
+    return kth.sum()
+
+
+def n_chunks(n: int) -> int:
+    """Work units for ``n`` agents: many per thread, so that uneven cells balance out."""
+    return max(min(n, 64 * nb.get_num_threads()), 1)

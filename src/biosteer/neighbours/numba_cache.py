@@ -1,0 +1,42 @@
+"""Where numba keeps its compiled kernels.
+
+The grid search and the large-flock engine are compiled with ``cache=True``: a cold compile
+takes tens of seconds, a cached load well under a second. Numba writes the cache next to the
+sources when that folder is writable; otherwise this module points ``NUMBA_CACHE_DIR`` to a
+user cache folder (``$XDG_CACHE_HOME/biosteer/numba`` or ``~/.cache/biosteer/numba``), unless
+the user already chose one. Import this module before numba compiles any biosteer kernel.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def user_cache_dir() -> Path:
+    """The user-level folder for biosteer's numba cache (created on demand)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "biosteer" / "numba"
+
+
+def configure_cache() -> str | None:
+    """Make sure numba has a writable cache folder; return the one chosen (``None``: in-tree).
+
+    Only acts when ``NUMBA_CACHE_DIR`` is unset and the package folder is not writable.
+    """
+    chosen = os.environ.get("NUMBA_CACHE_DIR")
+    if chosen:
+        return chosen
+    package_dir = Path(__file__).resolve().parent
+    if os.access(package_dir, os.W_OK):
+        return None
+    folder = user_cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    os.environ["NUMBA_CACHE_DIR"] = str(folder)
+    # numba reads the variable when it is imported: update a config that is already loaded
+    import sys
+
+    config = sys.modules.get("numba.core.config")
+    if config is not None:
+        config.CACHE_DIR = str(folder)  # type: ignore[attr-defined]
+    return str(folder)
