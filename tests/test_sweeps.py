@@ -331,12 +331,13 @@ def test_a_sweep_interrupted_with_ctrl_c_and_resumed_has_every_run_exactly_once(
         deadline = time.monotonic() + 120
         while _done_count(out) < 3 and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
+        os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole group
         _, err = proc.communicate(timeout=120)
     finally:
         _stop(proc)
     assert proc.returncode == 130, err
     assert "interrupted" in err
+    assert "Traceback" not in err
     first = open_results(out)
     kept = first["done"].values.copy()
     assert 3 <= kept.sum() < sweep.n_runs, "the sweep ended before it could be interrupted"

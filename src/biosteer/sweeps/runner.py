@@ -42,6 +42,9 @@ from biosteer.sweeps.store import RunResult, SweepStore
 TASK_SECONDS = 0.25
 """Target work per Dask task, s (FIELD-NOTES: tasks should be >= ~100 ms)."""
 
+DRAIN_SECONDS = 10.0
+"""After Ctrl-C, how long to wait for each finished task's result to come back, s."""
+
 ProgressFn = Callable[[int, int], None]
 
 
@@ -151,6 +154,22 @@ def _sigint_held() -> Iterator[None]:
             raise KeyboardInterrupt
 
 
+@contextlib.contextmanager
+def _children_ignore_sigint() -> Iterator[None]:
+    """Ignore SIGINT while worker processes start, so that they inherit the ignored signal:
+    a terminal's Ctrl-C (sent to the whole process group) then reaches only the client,
+    which writes what is back and closes the cluster in order. A Ctrl-C in this short window
+    is lost."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 class _Writer:
     """Writes results into the store and keeps the report and the progress callback."""
 
@@ -236,9 +255,11 @@ def _run_on_dask(sweep: Sweep, pending: Sequence[int], writer: _Writer, schedule
     futures: list[Any] = []
     try:
         if scheduler is None:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=dashboard,
-                                   silence_logs=logging.ERROR)
+            with _children_ignore_sigint():
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                       processes=True, host="127.0.0.1",
+                                       dashboard_address=dashboard,
+                                       silence_logs=logging.ERROR)
             client = Client(cluster)
         else:
             client = Client(scheduler, timeout="20s")
@@ -261,7 +282,7 @@ def _run_on_dask(sweep: Sweep, pending: Sequence[int], writer: _Writer, schedule
         except KeyboardInterrupt:
             for future in futures:
                 if future.key not in seen and future.status == "finished":
-                    _collect(future, members[future.key], writer)
+                    _collect(future, members[future.key], writer, timeout=DRAIN_SECONDS)
             raise
     finally:
         if client is not None and futures:
@@ -272,9 +293,14 @@ def _run_on_dask(sweep: Sweep, pending: Sequence[int], writer: _Writer, schedule
             cluster.close()
 
 
-def _collect(future: Any, batch: Sequence[int], writer: _Writer) -> None:
+def _collect(future: Any, batch: Sequence[int], writer: _Writer,
+             timeout: float | None = None) -> None:
     if future.status == "finished":
-        writer.results(future.result())
+        try:
+            results = future.result(timeout=timeout)
+        except TimeoutError:
+            return
+        writer.results(results)
     elif future.status == "error":
         writer.failure(batch, future.exception())
     else:
