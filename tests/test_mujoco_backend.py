@@ -17,6 +17,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from biosteer.laws.base import Controls
 from biosteer.laws.tva import TVAParams, make_tva
 from biosteer.robots.controller import ControllerConfig
 from biosteer.robots.loop import run_control_loop
@@ -25,6 +26,7 @@ from biosteer.testbed import backend as testbed_backend
 from biosteer.testbed.config import MocapConfig, PredatorConfig, SonarConfig, TestbedConfig
 from biosteer.testbed.contacts import WALL
 from biosteer.testbed.kinematic import KinematicBackend
+from biosteer.testbed.mocap import wrap_angle as wrap
 from biosteer.testbed.mujoco_backend import MujocoBackend, steps_per_period
 from biosteer.testbed.mujoco_model import MujocoModelParams, build_mjcf
 from biosteer.testbed.pioneer import PIONEER_3DX
@@ -196,6 +198,27 @@ def test_robots_do_not_pass_through_each_other():
     assert positions[-1, 0, 0] < positions[-1, 1, 0]  # still on their own sides
     pairs = {(c.robot, c.other) for c in backend.take_contacts()}
     assert pairs == {(0, 1)}
+
+
+def test_sonar_avoidance_turns_a_robot_away_from_a_wall_before_it_touches():
+    def straight_on(state):
+        return Controls(np.zeros((state.n, 1)))
+
+    config = replace(EXACT, arena=(2.4, 2.4))
+    # the east wall 1 m ahead, the robot heading 17 deg left of it: its right sonars see it first
+    backend = MujocoBackend(np.array([[0.2, 0.0]]), np.array([0.3]), config)
+    touched = []
+    ds = run_control_loop(backend, straight_on, ControllerConfig(speed=0.06), duration=16.0,
+                          on_tick=lambda _: touched.extend(backend.take_contacts()))  # fmt: skip
+    fired = ds["sonar_triggered"].values[:, 0]
+    assert fired.any() and not fired[:25].any()
+    first = int(np.argmax(fired))
+    # so it turns left, away from the wall, at omega_sat
+    assert ds["commanded_turn_rate"].values[first, 0] == pytest.approx(math.radians(50.0))
+    heading = backend.true_poses().heading[0]
+    assert abs(wrap(heading)) > math.radians(90.0)
+    assert touched == []
+    assert backend.true_poses().position[0, 0] + HALF_LENGTH < backend.bounds[1]
 
 
 def test_tva_flock_aligns_through_the_control_loop_and_turns_as_the_wheel_model_predicts():
