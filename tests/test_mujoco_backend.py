@@ -22,6 +22,8 @@ from biosteer.laws.tva import TVAParams, make_tva
 from biosteer.robots.controller import ControllerConfig
 from biosteer.robots.loop import run_control_loop
 from biosteer.robots.protocol import Command
+from biosteer.scenarios.registry import builtin_names, builtin_text
+from biosteer.scenarios.spec import loads_scenario
 from biosteer.testbed import backend as testbed_backend
 from biosteer.testbed.config import MocapConfig, PredatorConfig, SonarConfig, TestbedConfig
 from biosteer.testbed.contacts import WALL
@@ -30,6 +32,7 @@ from biosteer.testbed.mocap import wrap_angle as wrap
 from biosteer.testbed.mujoco_backend import MujocoBackend, steps_per_period
 from biosteer.testbed.mujoco_model import MujocoModelParams, build_mjcf
 from biosteer.testbed.pioneer import PIONEER_3DX
+from biosteer.testbed.run import run_on_testbed
 from biosteer.testbed.sonar import sonar_ranges
 
 PERIOD = 0.04
@@ -277,6 +280,19 @@ def test_predator_is_driven_by_its_script_and_seen_by_the_sonars():
     right = backend.read_ranges()[0, PIONEER_3DX.sonar_angles.index(-90.0)]
     face = -end[1] - HALF_LENGTH - PIONEER_3DX.sonar_offset
     assert right == pytest.approx(face, abs=0.02)
+
+
+def scenarios_with_a_testbed_table():
+    return [name for name in builtin_names() if loads_scenario(builtin_text(name)).testbed]
+
+
+@pytest.mark.parametrize("name", scenarios_with_a_testbed_table())
+def test_every_testbed_scenario_runs_on_mujoco(name):
+    ds = run_on_testbed(loads_scenario(builtin_text(name)), "mujoco", duration=2.0)
+    assert ds.attrs["backend"] == "mujoco"
+    assert ds.sizes["time"] == 51 and np.isfinite(ds["true_position"].values).all()
+    moved = np.linalg.norm(ds["true_position"].values[-1] - ds["true_position"].values[0], axis=1)
+    assert np.all(moved > 0.02)  # every robot drove (at 60 or 200 mm/s less the ramp)
 
 
 def test_importing_the_testbed_does_not_import_mujoco():

@@ -29,9 +29,9 @@ from biosteer.testbed.contacts import Contact
 from biosteer.testbed.kinematic import wheel_setpoints
 from biosteer.testbed.mocap import MotionCapture
 from biosteer.testbed.mujoco_model import (
+    ModelIndex,
     build_mjcf,
     cast_sonars,
-    chassis_contacts,
     compile_model,
     index_model,
 )
@@ -58,6 +58,28 @@ def steps_per_period(period: float, timestep: float) -> int:
             f"{period / max(1, math.ceil(ratio)):.6g} s"
         )
     return int(whole)
+
+
+def chassis_contacts(data: Any, index: ModelIndex) -> list[tuple[int, int]]:
+    """Pairs touching in ``data``: ``(i, j)`` with ``j > i`` for two robots, ``(i, -1)`` for a
+    robot and a wall (the convention of ``biosteer.testbed.contacts``). Only chassis boxes and walls
+    count (wheels and casters touch nothing but the floor). Called at every physics step, so
+    the common case (ground contacts only) returns after one table look-up.
+    """
+    ncon = int(data.ncon)
+    if ncon == 0:
+        return []
+    geoms = data.contact.geom[:ncon]
+    solid = index.solid[geoms]
+    candidates = np.nonzero(solid[:, 0] & solid[:, 1])[0]  # usually empty: wheels on the floor
+    if candidates.size == 0:
+        return []
+    touching = candidates[data.contact.dist[candidates] <= 0.0]
+    own = index.owner[geoms[touching]]
+    low, high = own.min(axis=1), own.max(axis=1)
+    first = np.where(low < 0, high, low)  # a wall (-1) goes second
+    second = np.where(low < 0, -1, high)
+    return sorted(set(zip(first.tolist(), second.tolist(), strict=True)))
 
 
 class MujocoBackend:
