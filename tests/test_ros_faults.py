@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_ros_procs import BIOSTEER, lab_args, probe_poses, running, stop, wait_for
 
 from biosteer.runtime.mcap_log import log_to_dataset, read_ticks
+from test_ros_procs import BIOSTEER, lab_args, probe_poses, running, stop, wait_for
 
 PERIOD = 1.0 / 25.0
 

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_ros_procs import BIOSTEER, CYCLONEDDS, LAB, dds_env, lab_args, running, wait_for
 
 from biosteer.io.netcdf import load_result
 from biosteer.runtime.lab import load_lab
 from biosteer.runtime.mcap_log import log_to_dataset
+from test_ros_procs import BIOSTEER, CYCLONEDDS, LAB, dds_env, lab_args, running, wait_for
 
 DOMAIN = 111
 DURATION = 20.0

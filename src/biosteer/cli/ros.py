@@ -137,3 +137,24 @@ def log2nc_cmd(log: Path, out: Path | None) -> None:
         ds = log_to_dataset(log)
     path = save_result(ds, out if out is not None else log.with_suffix(".nc"))
     click.echo(f"{ds.sizes['time']} ticks, {ds.sizes['agent']} robots -> {path}")
+
+
+def replay(ds: Any, view: bool, rrd: Path | None) -> None:
+    """Stream a results Dataset to the viewer (``biosteer run --view``); with ``view``, keep
+    serving on 127.0.0.1 until Ctrl-C."""
+    import time
+
+    names = [f"a{i}" for i in range(ds.sizes["agent"])]
+    viewer = _viewer(names, view, rrd)
+    if viewer is None:
+        return
+    try:
+        viewer.log_dataset(ds)
+        if view:
+            click.echo("viewer: serving, Ctrl-C to stop", err=True)
+            while True:
+                time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.close()

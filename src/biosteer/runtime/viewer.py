@@ -7,7 +7,8 @@ this process streams to it with ``connect_grpc``. Open ``RerunViewer.url`` in a 
 (headless Chromium needs ``&renderer=webgl``).
 
 Streamed per tick (timeline ``t``, s): ``world/agents`` points coloured by group with labels,
-``world/headings`` arrows (length ``arrow_length`` m), ``metrics/theta`` (Theta(t)),
+``world/headings`` arrows (length ``arrow_length`` m; y is mirrored because Rerun's 2D views
+point y down, so the world ENU frame reads as a map with north up), ``metrics/theta`` (Theta(t)),
 ``metrics/polarization``, ``metrics/n_groups``.
 """
 
@@ -32,6 +33,24 @@ GROUP_COLOURS = np.array([
     [70, 240, 240], [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128],
 ], dtype=np.uint8)
 """RGB of group 0, 1, ... (cycled)."""
+
+
+def _blueprint(bounds: tuple[float, float, float, float] | None) -> Any:
+    """The layout: the flock on the left (``bounds`` (x_min, x_max, y_min, y_max) m, or
+    automatic), Theta, polarization and groups stacked on the right."""
+    import rerun.blueprint as rrb
+
+    visual = None if bounds is None else rrb.VisualBounds2D(
+        x_range=(bounds[0], bounds[1]), y_range=(-bounds[3], -bounds[2]))
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin="world", name="flock (m, world frame)",
+                              visual_bounds=visual),
+            rrb.Vertical(rrb.TimeSeriesView(origin="metrics/theta", name="Theta(t)"),
+                         rrb.TimeSeriesView(origin="metrics/polarization", name="polarization"),
+                         rrb.TimeSeriesView(origin="metrics/n_groups", name="groups")),
+            column_shares=[2, 1]),
+        collapse_panels=True)
 
 
 def free_port() -> int:
@@ -76,11 +95,13 @@ class RerunViewer:
     rrd : path of an ``.rrd`` recording, or None.
     grpc_port, web_port : TCP ports (0 = pick free ones).
     arrow_length : m, heading arrow length.
+    bounds : (x_min, x_max, y_min, y_max) m shown by the flock view (None: automatic).
     application_id : Rerun application id.
     """
 
     def __init__(self, names: Sequence[str], *, serve: bool = True, rrd: str | Path | None = None,
                  grpc_port: int = 0, web_port: int = 0, arrow_length: float = 0.3,
+                 bounds: tuple[float, float, float, float] | None = None,
                  application_id: str = "biosteer") -> None:
         import rerun as rr
 
@@ -109,6 +130,13 @@ class RerunViewer:
             sinks.append(rr.FileSink(str(rrd)))
         self.recording = rr.RecordingStream(application_id)
         self.recording.set_sinks(*sinks)
+        self.recording.send_blueprint(_blueprint(bounds))
+        # series in greys, so that the group colours only mark agents
+        for path, colour in (("metrics/theta", (20, 20, 20)),
+                             ("metrics/polarization", (110, 110, 110)),
+                             ("metrics/n_groups", (170, 170, 170))):
+            self.recording.log(path, rr.SeriesLines(colors=[colour], names=path.split("/")[-1]),
+                               static=True)
 
     @property
     def url(self) -> str:
@@ -122,8 +150,9 @@ class RerunViewer:
         """One frame: positions (n, 2) m, headings (n,) rad, groups (n,), Theta, polarization."""
         rr, rec = self._rr, self.recording
         rec.set_time("t", duration=float(t))
-        pos = np.asarray(position, dtype=float)
-        head = np.asarray(heading, dtype=float)
+        # Rerun's 2D views point y down (image convention): mirror y to show ENU as a map
+        pos = np.asarray(position, dtype=float)[:, :2] * np.array([1.0, -1.0])
+        head = -np.asarray(heading, dtype=float)
         g = np.zeros(len(pos), dtype=np.int64) if group is None else np.asarray(group)
         colours = GROUP_COLOURS[g % len(GROUP_COLOURS)]
         rec.log("world/agents", rr.Points2D(pos, colors=colours, radii=0.08,
@@ -179,7 +208,7 @@ class RerunViewer:
 
     def close(self, keep_serving: bool = False) -> None:
         """Flush the stream; stop the served viewer unless ``keep_serving``."""
-        self.recording.flush()
+        self.recording.flush(timeout_sec=10.0)
         if not keep_serving:
             self.recording.disconnect()
             self._kill()

@@ -1,0 +1,58 @@
+"""Poses straight from motion capture: our moving stand-in, and the real package's timeouts."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from biosteer.runtime.lab import PoseSourceSpec
+from biosteer.runtime.mocap import MocapPoseSource, MovingMocap
+
+
+def test_moving_source_tracks_bodies_and_ages_occluded_ones() -> None:
+    system = MovingMocap(["a", "b", "c"], rate=100.0, dropout=0.3, seed=1)
+    source = MocapPoseSource(system, ["a", "b", "c"], timeout=0.2)
+    try:
+        source.wait_for_all(2.0)
+        time.sleep(0.5)
+        poses = source.latest()
+        now = time.time()
+        assert poses.valid.all()
+        assert np.all(now - poses.stamp < 0.2)  # 30 % occlusion still leaves fresh frames
+        assert 30 <= source.frames <= 80  # ~100 Hz, delivered in real time
+        truth, heading = system.truth(system._frame / system.rate)
+        np.testing.assert_allclose(poses.position, truth, atol=0.05)
+        gap = np.angle(np.exp(1j * (poses.heading - heading)))
+        assert np.all(np.abs(gap) < 0.3)
+    finally:
+        source.close()
+
+
+def test_missing_body_is_a_timeout_naming_it() -> None:
+    source = MocapPoseSource(MovingMocap(["a"], rate=50.0), ["a", "ghost"], timeout=0.1)
+    with pytest.raises(TimeoutError, match="ghost"):
+        source.wait_for_all(0.5)
+
+
+def test_real_motioncapture_mock_has_the_interface_we_read() -> None:
+    import motioncapture
+
+    system = motioncapture.connect("mock", {"rigid_bodies": "p1(1.0,2.0,0.0,1,0,0,0)"})
+    source = MocapPoseSource(system, ["p1"], timeout=0.2)
+    try:
+        source.wait_for_all(2.0)
+        np.testing.assert_allclose(source.latest().position[0], [1.0, 2.0])
+    finally:
+        source.close()
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("kind", ["vrpn", "qualisys"])
+def test_unreachable_systems_fail_within_the_timeout(kind: str) -> None:
+    spec = PoseSourceSpec(kind=kind, hostname="127.0.0.1", timeout=0.3)
+    start = time.monotonic()
+    with pytest.raises((TimeoutError, RuntimeError, OSError)):
+        MocapPoseSource.connect(spec, ["p1"])
+    assert time.monotonic() - start < 10 * 0.3 * 2 + 2

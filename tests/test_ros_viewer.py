@@ -1,0 +1,110 @@
+"""The Rerun web viewer, served on 127.0.0.1, loaded in headless Chromium, shows the stream.
+
+Chromium talks to us over the DevTools protocol (``websockets``): we load the page with
+``renderer=webgl`` (WebGPU crashes in software), block every non-local host, and take
+screenshots until the agents' group colour appears. Needs Debian's ``chromium``
+(``scripts/system-deps.sh``).
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import shutil
+import subprocess
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from biosteer.runtime.viewer import GROUP_COLOURS, RerunViewer, free_port
+from test_ros_procs import stop
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def _screenshot(ws_url: str) -> np.ndarray:
+    import matplotlib.image as mpimg
+    from websockets.sync.client import connect
+
+    with connect(ws_url, max_size=1 << 26, open_timeout=10) as ws:
+        ws.send(json.dumps({"id": 1, "method": "Page.captureScreenshot",
+                            "params": {"format": "png"}}))
+        while True:
+            reply = json.loads(ws.recv(timeout=30))
+            if reply.get("id") == 1:
+                break
+    png = base64.b64decode(reply["result"]["data"])
+    return np.asarray(mpimg.imread(io.BytesIO(png), format="png"))[..., :3]
+
+
+def _colour_pixels(image: np.ndarray, rgb: np.ndarray, tol: float = 0.08) -> int:
+    return int(np.all(np.abs(image - rgb / 255.0) < tol, axis=-1).sum())
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian chromium (scripts/system-deps.sh)")
+def test_served_viewer_shows_streamed_agents_in_headless_chromium(tmp_path: Path) -> None:
+    names = [f"p{i}" for i in range(1, 9)]
+    rrd = tmp_path / "run.rrd"
+    viewer = RerunViewer(names, serve=True, rrd=rrd, bounds=(-0.5, 4.5, -2.0, 2.0))
+    done = threading.Event()
+
+    def stream() -> None:
+        k = 0
+        while not done.is_set():
+            t = 0.04 * k
+            position = np.column_stack([0.5 * np.arange(8), 0.5 * np.sin(0.5 * t + np.arange(8))])
+            viewer.log_state(t, position, np.zeros(8), np.zeros(8, dtype=np.int64),
+                             theta=np.exp(-t), n_groups=1)
+            k += 1
+            time.sleep(0.04)
+
+    streamer = threading.Thread(target=stream, daemon=True)
+    streamer.start()
+    port = free_port()
+    cmd = [str(CHROMIUM), "--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
+           "--enable-unsafe-swiftshader", "--use-angle=swiftshader", "--no-first-run",
+           f"--user-data-dir={tmp_path / 'profile'}", f"--remote-debugging-port={port}",
+           "--remote-allow-origins=*", "--window-size=1280,800",
+           "--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE 127.0.0.1",
+           viewer.url + "&renderer=webgl"]
+    browser = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               start_new_session=True)
+    try:
+        assert viewer.url.startswith("http://127.0.0.1:")
+        end = time.monotonic() + 30
+        ws_url = None
+        while ws_url is None and time.monotonic() < end:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=2) as r:
+                    pages = [p for p in json.load(r) if p.get("type") == "page"]
+                ws_url = pages[0]["webSocketDebuggerUrl"] if pages else None
+            except OSError:
+                time.sleep(0.5)
+        assert ws_url is not None, "chromium did not open its debugging port"
+        found = 0
+        image = None
+        end = time.monotonic() + 150
+        while time.monotonic() < end:
+            time.sleep(5)
+            image = _screenshot(ws_url)
+            found = _colour_pixels(image, GROUP_COLOURS[0].astype(float))
+            if found > 500:
+                break
+        if image is not None:
+            import matplotlib.image as mpimg
+
+            mpimg.imsave(tmp_path / "viewer.png", image)
+        assert found > 500, f"too few agent-coloured pixels in the viewer page ({tmp_path})"
+    finally:
+        done.set()
+        streamer.join(5)
+        stop(browser)
+        viewer.close()
+    assert rrd.exists() and rrd.stat().st_size > 1000
