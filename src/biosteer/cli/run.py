@@ -17,7 +17,12 @@ from biosteer.cli.common import console, progress_bar, summary_table, user_error
 @click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder (default: results/<scenario name>).")
 @click.option("--no-figures", is_flag=True, help="Only write result.nc.")
-def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figures: bool) -> None:
+@click.option("--view", is_flag=True,
+              help="Replay the run in the Rerun web viewer on 127.0.0.1 (Ctrl-C ends).")
+@click.option("--rrd", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Save the viewer recording to this .rrd file.")
+def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figures: bool,
+            view: bool, rrd: Path | None) -> None:
     """Run SCENARIO (a built-in name, see `biosteer scenarios`, or a TOML file).
 
     Writes OUT/result.nc (NetCDF, labelled arrays), OUT/scenario.toml and paper-style figures
@@ -44,6 +49,10 @@ def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figu
     console.print(summary_table(ds, f"{sc.name} ({steps} steps in {elapsed:.2f} s)"))
     for item in [path, *written]:
         click.echo(str(item))
+    if view or rrd is not None:
+        from biosteer.cli.ros import replay
+
+        replay(ds, view, rrd)
 
 
 @click.command("scenarios")
