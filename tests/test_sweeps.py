@@ -291,9 +291,18 @@ def test_a_store_of_another_sweep_is_not_resumed(tmp_path):
     other = load_sweep(small_sweep(tmp_path, duration="2 s", replicates=1))
     with pytest.raises(ConfigError, match="--out"):
         SweepStore(other, tmp_path / "out")
-    store = SweepStore(sweep, tmp_path / "out")
-    with pytest.raises(ValueError, match="already written"):
-        store.write([RunResult(0, {name: 0 for name in METRICS}, 0.0)])
+    with SweepStore(sweep, tmp_path / "out") as store:
+        with pytest.raises(ValueError, match="already written"):
+            store.write([RunResult(0, {name: 0 for name in METRICS}, 0.0)])
+        # one writer at a time: a second client on the same folder is refused
+        with pytest.raises(ConfigError, match="another sweep client"):
+            run_sweep(sweep, tmp_path / "out", workers=0)
+    # a lock left by a client that was killed is taken over
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    (tmp_path / "out" / ".writer.lock").write_text(dead)
+    assert run_sweep(sweep, tmp_path / "out", workers=0).complete
+    assert not (tmp_path / "out" / ".writer.lock").exists()
 
 
 def _sweep_process(path: Path, out: Path) -> subprocess.Popen:
@@ -438,17 +447,18 @@ def test_store_chunks_hold_whole_trailing_dimensions_and_rewrites_keep_other_run
     assert chunk_shape((4, 3, 5), runs=1) == (1, 1, 1)
     assert chunk_shape((7,), runs=1024) == (7,)
     sweep = load_sweep(small_sweep(tmp_path, duration="1 s", replicates=1))
-    store = SweepStore(sweep, tmp_path / "out")
     metrics = {name: METRICS[name].dtype(1) for name in METRICS}
-    store.write([RunResult(4, {**metrics, "final_contrast": 0.25}, 1.5)])
-    store.write([RunResult(1, {**metrics, "final_contrast": 0.5}, 2.5),
-                 RunResult(2, {**metrics, "final_contrast": 0.75}, 3.5)])
-    with pytest.raises(ValueError, match="twice"):
-        store.write([RunResult(3, metrics, 0.0), RunResult(3, metrics, 0.0)])
+    with SweepStore(sweep, tmp_path / "out") as store:
+        store.write([RunResult(4, {**metrics, "final_contrast": 0.25}, 1.5)])
+        store.write([RunResult(1, {**metrics, "final_contrast": 0.5}, 2.5),
+                     RunResult(2, {**metrics, "final_contrast": 0.75}, 3.5)])
+        with pytest.raises(ValueError, match="twice"):
+            store.write([RunResult(3, metrics, 0.0), RunResult(3, metrics, 0.0)])
     ds = open_results(tmp_path / "out")
     flat = ds["final_contrast"].values.reshape(-1)
     assert list(np.nonzero(ds["done"].values.reshape(-1))[0]) == [1, 2, 4]
     assert flat[[1, 2, 4]].tolist() == [0.5, 0.75, 0.25]
     assert np.isnan(flat[[0, 3, 5]]).all()
     assert ds["run_seconds"].values.reshape(-1)[4] == 1.5
-    assert SweepStore(sweep, tmp_path / "out").pending() == [0, 3, 5]
+    with SweepStore(sweep, tmp_path / "out") as store:
+        assert store.pending() == [0, 3, 5]

@@ -217,29 +217,32 @@ def run_sweep(
     """
     if workers < 0:
         raise ValueError(f"workers: must be >= 0, got {workers}")
-    store = SweepStore(sweep, out)
-    report = SweepReport(sweep.n_runs, store.n_done)
-    writer = _Writer(store, report, progress)
-    if progress is not None:
-        progress(report.done, report.total)
-    pending = store.pending()
-    if not pending:
-        return report
-    settings, keep = sweep.metrics, sweep.keep_trajectories
-    try:
-        if scheduler is None and workers == 0:
-            for batch in plan_batches(sweep, pending, 1):
-                try:
-                    results = run_batch(_payload(sweep, batch), settings, keep)
-                except Exception as err:
-                    writer.failure(batch, err)
-                    continue
-                writer.results(results)
-        else:
-            _run_on_dask(sweep, pending, writer, scheduler, workers, dashboard)
-    except KeyboardInterrupt:
-        report.interrupted = True
+    with SweepStore(sweep, out) as store:
+        report = SweepReport(sweep.n_runs, store.n_done)
+        if progress is not None:
+            progress(report.done, report.total)
+        pending = store.pending()
+        if not pending:
+            return report
+        writer = _Writer(store, report, progress)
+        try:
+            if scheduler is None and workers == 0:
+                _run_here(sweep, pending, writer)
+            else:
+                _run_on_dask(sweep, pending, writer, scheduler, workers, dashboard)
+        except KeyboardInterrupt:
+            report.interrupted = True
     return report
+
+
+def _run_here(sweep: Sweep, pending: Sequence[int], writer: _Writer) -> None:
+    for batch in plan_batches(sweep, pending, 1):
+        try:
+            results = run_batch(_payload(sweep, batch), sweep.metrics, sweep.keep_trajectories)
+        except Exception as err:
+            writer.failure(batch, err)
+            continue
+        writer.results(results)
 
 
 def _payload(sweep: Sweep, batch: Sequence[int]) -> list[tuple[int, str]]:
@@ -255,10 +258,13 @@ def _run_on_dask(sweep: Sweep, pending: Sequence[int], writer: _Writer, schedule
     futures: list[Any] = []
     try:
         if scheduler is None:
+            # the scheduler's HTTP server (health, metrics; the dashboard only if asked for)
+            # gets a free port on 127.0.0.1 rather than the shared default 8787
             with _children_ignore_sigint():
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
                                        processes=True, host="127.0.0.1",
-                                       dashboard_address=dashboard,
+                                       dashboard_address=dashboard or "127.0.0.1:0",
+                                       scheduler_kwargs={"dashboard": dashboard is not None},
                                        silence_logs=logging.ERROR)
             client = Client(cluster)
         else:

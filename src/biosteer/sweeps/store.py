@@ -12,7 +12,8 @@ local store writes a temporary file and renames it), the ``done`` flags after th
 certify; so after any crash a run is either complete and flagged or not flagged, and a
 re-run redoes only the latter. Kept trajectories go to ``OUT/runs/run-<index>.nc``
 (``biosteer.io.netcdf``, also atomic) before their runs are flagged. Only the sweep's client
-writes, so no two processes ever rewrite one chunk.
+writes, so no two processes ever rewrite one chunk; a lock file (``OUT/.writer.lock``, the
+writer's process id) refuses a second client on the same folder.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from biosteer.sweeps.spec import Sweep
 
 STORE = "results.zarr"
 RUNS = "runs"
+LOCK = ".writer.lock"
 CHUNK_RUNS = 1024
 """Runs per chunk of the store's arrays."""
 _FILL: dict[type, Any] = {np.float64: np.nan, np.int64: -1, np.bool_: False}
@@ -87,6 +89,40 @@ def template(sweep: Sweep) -> xr.Dataset:
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
+def _take_lock(path: Path) -> Path:
+    """Create the writer lock ``path`` holding this process's id; a lock left by a process
+    that is gone is taken over, one held by a live process is an error."""
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                pid = int(path.read_text().strip() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid and _alive(pid):
+                raise ConfigError(
+                    f"--out: {path.parent} is being written by another sweep client "
+                    f"(process {pid}); wait for it to end or choose another folder"
+                ) from None
+            path.unlink(missing_ok=True)
+            continue
+        with os.fdopen(fd, "w") as handle:
+            handle.write(str(os.getpid()))
+        return path
+    raise ConfigError(f"--out: could not take the writer lock {path}")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 class RunResult(NamedTuple):
     """One finished run, as a worker sends it back.
 
@@ -124,7 +160,8 @@ class SweepStore:
     """The results of one sweep in ``out`` (created on first use, resumed afterwards).
 
     Opening it starts a new *session*: the runs written through this object are stamped with
-    its number. Use one ``SweepStore`` per invocation, in the one process that writes. The
+    its number, and takes the folder's writer lock until ``close`` (or the end of a ``with``
+    block). Use one ``SweepStore`` per invocation, in the one process that writes. The
     store's arrays are mirrored in memory (a few numbers per run); a write updates the mirror
     and rewrites the chunks it touched, the ``done`` chunks last.
     """
@@ -135,16 +172,22 @@ class SweepStore:
         self.sweep = sweep
         self.out = Path(out)
         self.path = self.out / STORE
-        if not self.path.exists():
-            self._create()
-        self._root: Any = cast(Any, zarr.open_group(str(self.path), mode="r+"))
-        found = self._root.attrs.get("sweep_fingerprint")
-        if found != sweep.fingerprint():
-            raise ConfigError(
-                f"--out: {self.path} holds the results of another sweep "
-                f"({self._root.attrs.get('sweep_name')!r}, other runs or metrics); "
-                f"choose another output folder or remove it"
-            )
+        self.out.mkdir(parents=True, exist_ok=True)
+        self._lock: Path | None = _take_lock(self.out / LOCK)
+        try:
+            if not self.path.exists():
+                self._create()
+            self._root: Any = cast(Any, zarr.open_group(str(self.path), mode="r+"))
+            found = self._root.attrs.get("sweep_fingerprint")
+            if found != sweep.fingerprint():
+                raise ConfigError(
+                    f"--out: {self.path} holds the results of another sweep "
+                    f"({self._root.attrs.get('sweep_name')!r}, other runs or metrics); "
+                    f"choose another output folder or remove it"
+                )
+        except BaseException:
+            self.close()
+            raise
         self.session = int(self._root.attrs.get("sessions") or 0)
         self._root.attrs["sessions"] = self.session + 1
         self._names = (*sweep.metrics.selected, "run_seconds", "session")
@@ -152,10 +195,21 @@ class SweepStore:
                         for name in (*self._names, "done")}
         self._chunks = tuple(self._root["done"].chunks)
 
+    def close(self) -> None:
+        """Let another writer open the store (removes the writer lock)."""
+        if self._lock is not None:
+            self._lock.unlink(missing_ok=True)
+            self._lock = None
+
+    def __enter__(self) -> SweepStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def _create(self) -> None:
         """Write the template under a temporary name and rename it: a store that exists is
         complete."""
-        self.out.mkdir(parents=True, exist_ok=True)
         tmp = self.out / f".{STORE}.tmp"
         if tmp.exists():
             shutil.rmtree(tmp)
