@@ -462,3 +462,41 @@ def test_store_chunks_hold_whole_trailing_dimensions_and_rewrites_keep_other_run
     assert ds["run_seconds"].values.reshape(-1)[4] == 1.5
     with SweepStore(sweep, tmp_path / "out") as store:
         assert store.pending() == [0, 3, 5]
+
+
+def test_figures_of_a_random_sweep_and_of_a_single_parameter(tmp_path):
+    random_sweep = loads_sweep("""
+name = "r"
+base = "tva-flocking"
+sample = "random"
+samples = 6
+[fixed]
+duration = "1 s"
+[parameters]
+"law.mu" = {low = "0.5 Hz", high = "4 Hz", log = true}
+"law.k" = {low = 1, high = 3, integer = true}
+""")
+    one = loads_sweep('base = "tva-flocking"\n[fixed]\nduration = "1 s"\n'
+                      '[parameters]\n"law.k" = [1, 3]\n')
+    for name, sweep in (("random", random_sweep), ("one", one)):
+        assert run_sweep(sweep, tmp_path / name, workers=0).complete
+        ds = open_results(tmp_path / name)
+        written = save_sweep_figures(ds, tmp_path / name / "figures")
+        assert [p.name for p in written] == ["split_probability.png", "time_to_align.png"]
+    ds = open_results(tmp_path / "random")
+    assert ds["law_mu"].dims == ("sample",) and ds["law_mu"].attrs["scale"] == "log"
+    with pytest.raises(ValueError, match="not a swept parameter"):
+        save_sweep_figures(ds, tmp_path, "law.q")
+
+
+def test_biosteer_sweep_runs_a_small_sweep_and_draws_its_figures(tmp_path):
+    from biosteer.cli import main
+
+    path = small_sweep(tmp_path, duration="1 s", replicates=1)
+    args = ["sweep", str(path), "--workers", "0", "--out", str(tmp_path / "out")]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    assert "6 of 6 runs done (6 now, 0 before)" in result.output
+    assert (tmp_path / "out" / "figures" / "split_probability.png").exists()
+    again = CliRunner().invoke(main, args)
+    assert "6 of 6 runs done (0 now, 6 before)" in again.output

@@ -32,6 +32,14 @@ def _label(ds: xr.Dataset, key: str) -> str:
     return f"{key} [{units}]" if units else key
 
 
+def _log_axes(ds: xr.Dataset, ax: Any, x: str, y: str | None = None) -> None:
+    """Log axes for parameters drawn log-uniformly."""
+    if ds[_column(x)].attrs.get("scale") == "log":
+        ax.set_xscale("log")
+    if y is not None and ds[_column(y)].attrs.get("scale") == "log":
+        ax.set_yscale("log")
+
+
 def run_table(ds: xr.Dataset, metric: str) -> pd.DataFrame:
     """One row per finished run: a column per swept parameter (named like the store's
     coordinates, ``law_k``) and the column ``metric``."""
@@ -89,6 +97,8 @@ def plot_split_probability(ds: xr.Dataset, x: str, y: str | None = None, ax: Any
                           cmap="viridis")
         plt.colorbar(mesh, ax=ax, label="P(split)")
         ax.set_ylabel(_label(ds, y))
+    if ds.attrs.get("sample") == "random":
+        _log_axes(ds, ax, x, y)
     ax.set_xlabel(_label(ds, x))
     ax.set_title(f"{ds.attrs.get('sweep_name', 'sweep')}: probability of splitting "
                  f"({len(frame)} runs)")
@@ -118,6 +128,7 @@ def plot_time_to_align(ds: xr.Dataset, x: str, hue: str | None = None, ax: Any =
         ax.plot(xs, stats[0.5].to_numpy(), "o-", color=colour, label=label)
         ax.fill_between(xs, stats[0.25].to_numpy(), stats[0.75].to_numpy(), color=colour,
                         alpha=0.2)
+    _log_axes(ds, ax, x)
     ax.set_xlabel(_label(ds, x))
     ax.set_ylabel("time to align [s]")
     threshold = ds.attrs.get("align_threshold")

@@ -68,12 +68,14 @@ class Parameter:
         the file or drawn (SI numbers).
     coords : the same values in SI (numbers) or as strings: the store's coordinate.
     units : SI unit of ``coords`` ("" for counts, choices and dimensionless values).
+    scale : "log" for a log-uniform random range (figures use a log axis), else "linear".
     """
 
     key: str
     values: tuple[Any, ...]
     coords: tuple[Any, ...]
     units: str = ""
+    scale: str = "linear"
 
     @property
     def name(self) -> str:
@@ -253,7 +255,7 @@ def _random_parameter(key: str, raw: Any, dim: Dimension | None, where: str, sam
         values = tuple(float(v) for v in np.exp(rng.uniform(np.log(low), np.log(high), samples)))
     else:
         values = tuple(float(v) for v in rng.uniform(low, high, samples))
-    return Parameter(key, values, values, _units(dim))
+    return Parameter(key, values, values, _units(dim), "log" if log else "linear")
 
 
 def _whole(table: Mapping[str, Any], key: str, default: int, least: int) -> int:

@@ -68,7 +68,7 @@ def template(sweep: Sweep) -> xr.Dataset:
     data["seed"] = (dims, seeds, {"long_name": "scenario seed of the run"})
     coords: dict[str, Any] = {"replicate": np.arange(sweep.replicates)}
     for p in sweep.parameters:
-        coord_attrs = {"key": p.key, "units": p.units}
+        coord_attrs = {"key": p.key, "units": p.units, "scale": p.scale}
         if sweep.sample == "grid":
             coords[p.name] = (p.name, _coord_array(p.coords), coord_attrs)
         else:
