@@ -27,6 +27,9 @@ from biosteer.simulate.record import MemoryRecorder
 
 #: agents per chunk along the ``agent`` dimension
 AGENT_CHUNK = 1 << 18
+#: Zarr format 2: its fixed-width strings (the ``axis`` labels) and consolidated metadata
+#: are settled, where format 3 still marks both as unstable
+ZARR_FORMAT = 2
 
 
 def _jsonable(value: Any) -> Any:
@@ -122,9 +125,11 @@ class ZarrRecorder:
                          min(AGENT_CHUNK, var.sizes[dim]) if dim == "agent" else var.sizes[dim]
                          for dim in var.dims]
                 encoding[name] = {"chunks": tuple(sizes)}
-            chunk.to_zarr(self.path, mode="w", encoding=encoding, consolidated=False)
+            chunk.to_zarr(self.path, mode="w", encoding=encoding, consolidated=False,
+                          zarr_format=ZARR_FORMAT)
         else:
-            chunk.to_zarr(self.path, append_dim="time", consolidated=False)
+            chunk.to_zarr(self.path, append_dim="time", consolidated=False,
+                          zarr_format=ZARR_FORMAT)
         self._written += self._filled
         self._filled = 0
 
@@ -137,7 +142,7 @@ class ZarrRecorder:
         if self._written == 0:
             raise RuntimeError("nothing was recorded")
         if extra is not None:
-            extra.to_zarr(self.path, mode="a", consolidated=False)
+            extra.to_zarr(self.path, mode="a", consolidated=False, zarr_format=ZARR_FORMAT)
         group = zarr.open_group(str(self.path), mode="r+")
         group.attrs.update(_jsonable(dict(attrs)))
         zarr.consolidate_metadata(str(self.path))

@@ -11,8 +11,9 @@ answer stays exact however far the agents moved.
 The cell size follows the flock: about ``cell_scale`` times the mean K-th neighbour distance
 (estimated from ``previous``, else from the bounding box and refined from the occupancy of
 the first binning, which keeps clustered flocks fast), capped at ``max_cells_per_agent * n``
-cells. numba is imported on first use, and kernels are cached on disk (see
-``biosteer.neighbours.numba_cache``).
+cells. A flock that stays crowded under that cap (tight clusters far apart) falls back to the
+reference KD-tree search, which is exact by definition. numba is imported on first use, and
+kernels are cached on disk (see ``biosteer.neighbours.numba_cache``).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from biosteer.neighbours.knn import check_k
+from biosteer.neighbours.knn import check_k, knn
 
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
@@ -33,6 +34,8 @@ FloatArray = NDArray[np.float64]
 CELL_SCALE = 0.7
 #: default cap on the number of cells per agent
 MAX_CELLS_PER_AGENT = 2.0
+#: mean number of agents sharing an agent's cell beyond which the KD-tree is used instead
+CROWDED_OCCUPANCY = 32.0
 
 
 @dataclass(frozen=True)
@@ -126,10 +129,26 @@ def bin_flock(position: FloatArray, spec: GridSpec) -> tuple[IntArray, IntArray,
     return cell_start, cell_items, float(seen) / max(n, 1)
 
 
+@dataclass(frozen=True)
+class Grid:
+    """A binned flock: ``spec``, the counting sort (see ``bin_flock``) and its occupancy.
+
+    ``crowded`` is True when agents still share their cell with many others after the
+    refinement (a flock whose clusters are far smaller than its extent, with the number of
+    cells capped): a cell search would then cost more than a KD-tree, which callers use.
+    """
+
+    spec: GridSpec
+    cell_start: IntArray
+    cell_items: IntArray
+    occupancy: float
+    crowded: bool
+
+
 def adaptive_grid(
     position: FloatArray, k: int, kth_mean: float | None = None, *,
     cell_scale: float = CELL_SCALE, max_cells_per_agent: float = MAX_CELLS_PER_AGENT,
-) -> tuple[GridSpec, IntArray, IntArray]:
+) -> Grid:
     """Choose a cell size for ``position`` (n, d) and bin the flock.
 
     ``kth_mean`` (m), when known (e.g. from the last step), sets the side to ``cell_scale *
@@ -152,7 +171,8 @@ def adaptive_grid(
         cell = (1.0 / spec.inv_h) * (target / occupancy) ** (1.0 / d)
         spec = grid_for(position, cell, max_cells)
         cell_start, cell_items, occupancy = bin_flock(position, spec)
-    return spec, cell_start, cell_items
+    crowded = occupancy > CROWDED_OCCUPANCY + 8.0 * target
+    return Grid(spec, cell_start, cell_items, occupancy, crowded)
 
 
 def _check_previous(previous: Any, n: int, k: int) -> IntArray:
@@ -208,7 +228,10 @@ def grid_knn(
     kth_mean = None
     if prev is not None:
         kth_mean = float(np.linalg.norm(pos[prev[:, k - 1]] - pos, axis=1).mean())
-    spec, cell_start, order = adaptive_grid(pos, k, kth_mean, cell_scale=cell_scale)
+    grid = adaptive_grid(pos, k, kth_mean, cell_scale=cell_scale)
+    if grid.crowded:
+        return knn(pos, k)
+    spec, cell_start, order = grid.spec, grid.cell_start, grid.cell_items
     # work in cell order: agents that are near in space are near in memory
     spos = np.ascontiguousarray(pos[order])
     slots = np.arange(n, dtype=np.int64)

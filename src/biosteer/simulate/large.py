@@ -26,7 +26,7 @@ from biosteer.laws.base import Controls, Diagnostic
 from biosteer.laws.tva import TVAParams
 from biosteer.neighbours.graph import communication_groups
 from biosteer.neighbours.grid import CELL_SCALE, adaptive_grid
-from biosteer.neighbours.knn import check_k
+from biosteer.neighbours.knn import check_k, knn
 from biosteer.simulate.engine import ProgressFn
 from biosteer.simulate.record import MemoryRecorder, Recorder
 from biosteer.simulate.speed import SpeedFn, as_speed_fn
@@ -111,14 +111,18 @@ class LargeTVA:
         if k != self.k or self.nbr.shape[1] != k:
             self.k = k
             self.nbr = np.empty((0, k), dtype=np.int64)
-        spec, cell_start, cell_items = adaptive_grid(self.position, k, self._kth_mean,
-                                                     cell_scale=self.cell_scale)
+        grid = adaptive_grid(self.position, k, self._kth_mean, cell_scale=self.cell_scale)
+        spec, cell_start, cell_items = grid.spec, grid.cell_start, grid.cell_items
         if self.steps_done % self.resort_every == 0:
             self._resort(cell_items)
             cell_items = self._arange
         warm = self.nbr
         if warm.shape[0] != n:
             self.nbr = np.empty((n, k), dtype=np.int64)
+        given_extra = np.empty(0, dtype=np.int64)
+        kth_mean = 0.0
+        if grid.crowded:
+            given_extra, kth_mean = self._kd_tree_neighbours(k)
         size = n if keep else 0
         theta = np.empty(size)
         fallback = np.empty(size, dtype=np.bool_)
@@ -127,10 +131,10 @@ class LargeTVA:
         sums = lk.tva_controls(
             self.position, self.frame, self.speed, self.ids, self.nbr, warm, k,
             float(self.params.mu), float(self.params.fallback_tol), cell_start, cell_items,
-            spec.origin, spec.dims, spec.inv_h, spec.margin, self.curvature, keep, theta,
-            fallback, defined, extra, gk.n_chunks(n),
+            spec.origin, spec.dims, spec.inv_h, spec.margin, given_extra, self.curvature, keep,
+            theta, fallback, defined, extra, gk.n_chunks(n),
         ).sum(axis=0)
-        self._kth_mean = float(sums[1]) / n
+        self._kth_mean = kth_mean if grid.crowded else float(sums[1]) / n
         summary = {
             "flock_contrast": float(sums[0]),
             "polarization": float(np.linalg.norm(sums[3:3 + d] / n)),
@@ -141,6 +145,21 @@ class LargeTVA:
             self._diag = {"theta": theta, "fallback": fallback, "defined": defined,
                           "extra": extra, "summary": summary}
         return summary
+
+    def _kd_tree_neighbours(self, k: int) -> tuple[IntArray, float]:
+        """Fill ``nbr`` from the reference KD-tree search (crowded flocks); returns the slots
+        of the (K+1)-th neighbours (-1 when n - 1 == K) and the mean K-th distance."""
+        n, ids = self.n, self.ids
+        position = np.empty_like(self.position)
+        position[ids] = self.position
+        index, distance = knn(position, min(k + 1, n - 1))
+        slot_of = np.empty(n, dtype=np.int64)
+        slot_of[ids] = self._arange
+        slots = slot_of[index[ids]]
+        self.nbr[:] = slots[:, :k]
+        extra = (np.ascontiguousarray(slots[:, k]) if slots.shape[1] > k
+                 else np.full(n, -1, dtype=np.int64))
+        return extra, float(distance[:, k - 1].mean())
 
     def advance(self) -> None:
         """Apply the current controls over one step of ``dt`` (exact step, in place)."""

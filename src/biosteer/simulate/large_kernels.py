@@ -45,8 +45,8 @@ def _mean_velocity(i, width, slots, frame, speed, v):
 
 @nb.njit(cache=True, parallel=True)
 def tva_controls(position, frame, speed, ids, nbr, warm, k, mu, tol, cell_start, cell_items,
-                 origin, dims, inv_h, margin, curvature, keep, theta, fallback, defined,
-                 extra, nchunk):
+                 origin, dims, inv_h, margin, given_extra, curvature, keep, theta, fallback,
+                 defined, extra, nchunk):
     """Neighbour search and the TVA law (Algorithm 1) for every slot.
 
     Parameters
@@ -56,6 +56,8 @@ def tva_controls(position, frame, speed, ids, nbr, warm, k, mu, tol, cell_start,
     warm : nbr itself (last step's neighbours, a bound) or an empty (0, k) array (cold).
     k : int, K; mu : float, 1/s; tol : float, Algorithm 1's relative tolerance.
     cell_start, cell_items, origin, dims, inv_h, margin : the grid.
+    given_extra : (n,) int or empty: when given, ``nbr`` already holds the K nearest (from a
+        KD-tree) and ``given_extra`` the (K+1)-th, and the grid is not searched.
     curvature : (n, d - 1) float, 1/m, written.
     keep : bool, also write the per-agent diagnostics ``theta`` (n,) (contrast),
         ``fallback`` (n,), ``defined`` (n,) and ``extra`` (n,) (the (K+1)-th slot or -1).
@@ -71,11 +73,13 @@ def tva_controls(position, frame, speed, ids, nbr, warm, k, mu, tol, cell_start,
     per = (n + nchunk - 1) // nchunk
     sums = np.zeros((nchunk, N_SUMS))
     can_widen = k + 1 <= n - 1
+    search = given_extra.shape[0] != n
     for ch in nb.prange(nchunk):
         i0 = ch * per
         i1 = min(n, i0 + per)
-        sums[ch, 1] = knn_range(i0, i1, k, warm, position, ids, cell_start, cell_items, origin,
-                                dims, inv_h, margin, nbr, np.empty((0, k)), 0)
+        if search:
+            sums[ch, 1] = knn_range(i0, i1, k, warm, position, ids, cell_start, cell_items,
+                                    origin, dims, inv_h, margin, nbr, np.empty((0, k)), 0)
         v = np.empty(d)
         wide = np.empty((1, k + 1), dtype=nbr.dtype)
         no_key = np.empty((0, k + 1))
@@ -85,8 +89,13 @@ def tva_controls(position, frame, speed, ids, nbr, warm, k, mu, tol, cell_start,
             fell_back = norm <= tol * scale
             slot_extra = -1
             if fell_back and can_widen:
-                knn_range(i, i + 1, k + 1, empty, position, ids, cell_start, cell_items,
-                          origin, dims, inv_h, margin, wide, no_key, i)
+                if search:
+                    knn_range(i, i + 1, k + 1, empty, position, ids, cell_start, cell_items,
+                              origin, dims, inv_h, margin, wide, no_key, i)
+                else:
+                    for t in range(k):
+                        wide[0, t] = nbr[i, t]
+                    wide[0, k] = given_extra[i]
                 norm, scale = _mean_velocity(0, k + 1, wide, frame, speed, v)
                 slot_extra = wide[0, k]
             ok = norm > tol * scale

@@ -1,0 +1,170 @@
+"""The large-flock TVA engine agrees with ``simulate``; Zarr streaming round trips."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from biosteer.geometry import AgentState, orthonormality_error, random_frames
+from biosteer.geometry.frames import frames_from_headings
+from biosteer.io.zarr_store import ZarrRecorder, open_result_zarr
+from biosteer.laws.tva import TVAParams, make_tva
+from biosteer.neighbours.knn import knn
+from biosteer.simulate import SinusoidSpeed, simulate
+from biosteer.simulate.large import LargeTVA, run_large_tva
+
+
+def flock(n: int, d: int, seed: int, size: float = 3.0) -> AgentState:
+    rng = np.random.default_rng(seed)
+    return AgentState(rng.uniform(0, size, (n, d)), random_frames(n, d, rng),
+                      rng.uniform(0.05, 0.1, n))
+
+
+def assert_agree(a: xr.Dataset, b: xr.Dataset, atol: float = 1e-11) -> None:
+    """Every variable of ``a`` is in ``b``: floats to round-off, the rest exactly."""
+    np.testing.assert_array_equal(a["time"].values, b["time"].values)
+    for name, var in a.data_vars.items():
+        assert name in b, name
+        x, y = var.values, b[name].values
+        assert x.shape == y.shape, name
+        if x.dtype.kind == "f":
+            np.testing.assert_allclose(y, x, rtol=0, atol=atol, err_msg=name)
+        else:
+            np.testing.assert_array_equal(y, x, err_msg=name)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("k", [1, 3, 6])
+def test_agrees_with_simulate(d: int, k: int) -> None:
+    initial = flock(40, d, seed=d + 10 * k)
+    params = TVAParams(k=k, mu=1.0)
+    ref = simulate(make_tva(params), initial, dt=0.04, steps=150, record_every=10)
+    out = run_large_tva(initial, params, dt=0.04, steps=150, record_every=10, resort_every=7)
+    assert_agree(ref, out)
+    np.testing.assert_allclose(out["flock_contrast_per_step"].values[::10],
+                               ref["flock_contrast"].values, atol=1e-12)
+    np.testing.assert_allclose(out["polarization_per_step"].values[::10],
+                               ref["polarization"].values, atol=1e-14)
+    np.testing.assert_allclose(out["step_time"].values, 0.04 * np.arange(151), atol=1e-12)
+
+
+def test_agrees_with_k_schedule_and_speed_profile() -> None:
+    initial = flock(30, 2, seed=5)
+    params = TVAParams(k=3, mu=1.0, k_schedule=((2.0, 1), (4.0, 2)))
+    speed = SinusoidSpeed(np.full(30, 0.08), np.full(30, 0.02), 3.0, np.linspace(0, 6, 30))
+    ref = simulate(make_tva(params), initial, dt=0.04, steps=150, speed=speed, record_every=5)
+    out = run_large_tva(initial, params, dt=0.04, steps=150, speed=speed, record_every=5)
+    assert_agree(ref, out)
+    assert set(out["k_used"].values) == {1, 2, 3}
+
+
+def test_algorithm_1_fallback_matches() -> None:
+    """Agent 0's two nearest move in opposite directions: their mean velocity vanishes and
+    Algorithm 1 takes the third nearest."""
+    position = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 3.0], [9.0, 9.0]])
+    frame = frames_from_headings(np.array([0.5, 0.0, np.pi, 1.0, -2.0]))
+    initial = AgentState(position, frame, np.full(5, 0.1))
+    params = TVAParams(k=2, mu=1.0)
+    ref = simulate(make_tva(params), initial, dt=0.04, steps=3)
+    out = run_large_tva(initial, params, dt=0.04, steps=3)
+    assert bool(ref["fallback"].values[0, 0])
+    assert out["neighbours"].values[0, 0].tolist() == [1, 2, 3]
+    assert out["fallbacks_per_step"].values[0] >= 1
+    assert_agree(ref, out)
+
+
+def test_crowded_flock_uses_kd_tree_and_agrees() -> None:
+    """Tight clusters far apart overflow the cell cap: the KD-tree path gives the same run."""
+    rng = np.random.default_rng(2)
+    n = 400
+    position = np.concatenate([rng.normal(size=(300, 2)) * 0.01,
+                               rng.uniform(-50, 50, (100, 2))])
+    initial = AgentState(position, random_frames(n, 2, rng), np.full(n, 0.05))
+    params = TVAParams(k=4, mu=1.0)
+    ref = simulate(make_tva(params), initial, dt=0.04, steps=20, record_every=4)
+    out = run_large_tva(initial, params, dt=0.04, steps=20, record_every=4)
+    assert_agree(ref, out)
+
+
+def test_engine_validates() -> None:
+    initial = flock(5, 2, seed=0)
+    with pytest.raises(ValueError, match="k: must be between 1 and n_agents - 1 = 4"):
+        LargeTVA(initial, TVAParams(k=5), 0.04)
+    with pytest.raises(ValueError, match="k_schedule: must be between"):
+        LargeTVA(initial, TVAParams(k=2, k_schedule=((1.0, 7),)), 0.04)
+    with pytest.raises(ValueError, match="dt: must be > 0"):
+        LargeTVA(initial, TVAParams(k=2), 0.0)
+    with pytest.raises(ValueError, match="decimate: agent decimation needs a store"):
+        run_large_tva(initial, TVAParams(k=2), dt=0.04, steps=2, decimate=2)
+    with pytest.raises(RuntimeError, match="snapshot: call compute_controls"):
+        LargeTVA(initial, TVAParams(k=2), 0.04).snapshot()
+
+
+def test_zarr_store_round_trip(tmp_path: Path) -> None:
+    initial = flock(60, 3, seed=4)
+    params = TVAParams(k=4, mu=1.0)
+    memory = run_large_tva(initial, params, dt=0.04, steps=50, record_every=5,
+                           attrs={"scenario": "name = 'x'"})
+    store = tmp_path / "run.zarr"
+    # a one-byte buffer appends every snapshot separately: many appends
+    rec = ZarrRecorder(store, buffer_bytes=1)
+    streamed = run_large_tva(initial, params, dt=0.04, steps=50, record_every=5, recorder=rec,
+                             attrs={"scenario": "name = 'x'"})
+    assert sorted(memory.data_vars) == sorted(streamed.data_vars)
+    xr.testing.assert_identical(memory.load(), open_result_zarr(store).load())
+    assert streamed.attrs["scenario"] == "name = 'x'"
+
+
+def test_zarr_decimation(tmp_path: Path) -> None:
+    initial = flock(50, 2, seed=6)
+    params = TVAParams(k=3, mu=1.0)
+    full = run_large_tva(initial, params, dt=0.04, steps=40, record_every=4)
+    by_agent = run_large_tva(initial, params, dt=0.04, steps=40, record_every=4,
+                             store=tmp_path / "a.zarr", decimate=3)
+    assert by_agent["agent"].values.tolist() == list(range(0, 50, 3))
+    np.testing.assert_array_equal(by_agent["position"].values,
+                                  full["position"].values[:, ::3])
+    np.testing.assert_array_equal(by_agent["neighbours"].values,
+                                  full["neighbours"].values[:, ::3])
+    # every step's traces survive the decimation
+    np.testing.assert_array_equal(by_agent["flock_contrast_per_step"].values,
+                                  full["flock_contrast_per_step"].values)
+    rec = ZarrRecorder(tmp_path / "t.zarr", agents=np.array([1, 7, 8]), time_stride=2)
+    by_time = run_large_tva(initial, params, dt=0.04, steps=40, record_every=4, recorder=rec)
+    np.testing.assert_array_equal(by_time["time"].values, full["time"].values[::2])
+    np.testing.assert_array_equal(by_time["tangent"].values,
+                                  full["tangent"].values[::2][:, [1, 7, 8]])
+
+
+def test_zarr_recorder_validates(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="agent_stride: must be >= 1"):
+        ZarrRecorder(tmp_path / "x.zarr", agent_stride=0)
+    with pytest.raises(ValueError, match="agents: expected a non-empty, strictly increasing"):
+        ZarrRecorder(tmp_path / "x.zarr", agents=np.array([3, 1]))
+    with pytest.raises(RuntimeError, match="nothing was recorded"):
+        ZarrRecorder(tmp_path / "x.zarr").finish({})
+
+
+def test_hundred_thousand_agents(tmp_path: Path) -> None:
+    """A 10^5-agent flock runs 20 steps, streams to Zarr, and its last neighbours are the
+    reference's."""
+    n = 100_000
+    rng = np.random.default_rng(0)
+    initial = AgentState(rng.uniform(0, 300, (n, 2)), random_frames(n, 2, rng),
+                         np.full(n, 0.06))
+    params = TVAParams(k=7, mu=1.0)
+    out = run_large_tva(initial, params, dt=0.04, steps=20, record_every=20,
+                        store=tmp_path / "big.zarr", groups=False)
+    assert out.sizes["time"] == 2
+    assert out.sizes["step"] == 21
+    last = out.isel(time=-1)
+    position = last["position"].values
+    index, _ = knn(position, 7)
+    np.testing.assert_array_equal(last["neighbours"].values[:, :7], index)
+    frame = np.stack([last["tangent"].values, last["normal"].values], axis=1)
+    assert orthonormality_error(frame) < 1e-12
+    theta = out["flock_contrast_per_step"].values
+    assert theta[-1] < theta[0]  # alignment under way
