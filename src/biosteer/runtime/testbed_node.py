@@ -8,7 +8,10 @@ tell it from the lab:
   delayed, duplicated, reordered and NaN samples, blackouts);
 - publishes the eight sonars of each robot as ``sensor_msgs/Range`` at the sonar rate;
 - obeys ``cmd_vel`` (``linear.x`` m/s, ``angular.z`` rad/s), and stops a robot whose last
-  command is older than ``cmd_timeout`` (as robot drivers do when their controller dies).
+  command is older than ``cmd_timeout`` (as robot drivers do when their controller dies);
+- with a predator in ``[testbed.sim.predator]`` (scripted, or ``mode = "keyboard"``: driven
+  from this process's terminal with w/s/a/d/space), publishes its pose on ``/predator/pose``;
+  the flock only meets it through its sonars, as in the paper.
 
 The robots themselves are ``biosteer.testbed``'s simulated backends (kinematic or MuJoCo),
 stepped in real time: simulation time ``t`` is wall time ``t_start + t``.
@@ -29,6 +32,9 @@ import numpy as np
 
 from biosteer.robots.protocol import Command, PoseBatch
 from biosteer.runtime.lab import FaultSpec, Lab
+
+PREDATOR_TOPIC = "/predator/pose"
+"""ROS 2 topic of the predator's ``PoseStamped`` (when the simulation has one)."""
 
 
 @dataclass(order=True)
@@ -138,6 +144,8 @@ class TestbedNode:
                            for r in lab.robots]
         self._cmd_in = [dds.reader(cfg, r.cmd_vel, Twist, dds.reliable_qos())
                         for r in lab.robots]
+        self._predator_out = (dds.writer(cfg, PREDATOR_TOPIC, _pose_type(), dds.best_effort_qos())
+                              if self.config.predator.enabled else None)
         self.faults = PoseFaults(spec.faults, lab.names, np.random.default_rng(spec.seed + 7))
         self._v = np.zeros(n)
         self._w = np.zeros(n)
@@ -176,6 +184,12 @@ class TestbedNode:
             self.faults.offer(i, t_wall, t_sim, msg, _with_nan)
         for robot, msg in self.faults.due(t_wall):
             self._pose_out[robot].write(msg)
+        predator = self.backend.predator_pose() if self._predator_out is not None else None
+        if predator is not None and self._predator_out is not None and predator.valid[0]:
+            self._predator_out.write(_pose_type()(
+                Header(Time.from_seconds(stamp0 + float(predator.stamp[0])), "world"),
+                Pose(Point(float(predator.position[0, 0]), float(predator.position[0, 1]), 0.0),
+                     yaw_quaternion(float(predator.heading[0])))))
 
     def _publish_sonar(self, t_wall: float) -> None:
         from biosteer.runtime.messages import ULTRASOUND, Header, Range, Time
