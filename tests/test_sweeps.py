@@ -159,11 +159,26 @@ sample_seed = 4
     ('base = "tva-flocking"\n[parameters]\nseed = [1]\n[metrics]\nalign_threshold = -1',
      "metrics.align_threshold"),
     ('base = "tva-flocking"\n[parameters]\nseed = [1]\n[figures]\nx = "law.k"', "figures.x"),
+    ('base = "tva-flocking"\n[fixed]\nn_agents = 9\n[parameters]\nn_agents = [5, 6]',
+     "fixed.n_agents"),
+    ('base = "tva-flocking"\nsample = "random"\nsamples = 3\n[parameters]\n'
+     '"law.mu" = {low = 1, high = 2, log = "yes"}', "parameters.law.mu.log"),
+    ('base = "mmc-pure"\n[parameters]\n"law.mu" = [1, 2]', "metrics.names"),
 ])
 def test_bad_sweep_files_name_the_key(body, names):
     with pytest.raises(ConfigError) as err:
         loads_sweep(body)
     assert names in str(err.value)
+
+
+def test_a_law_without_tva_diagnostics_sweeps_the_metrics_it_supports(tmp_path):
+    sweep = loads_sweep('base = "mmc-pure"\n[fixed]\nduration = "2 s"\n[parameters]\n'
+                        '"law.mu" = ["0.5 /m", "1 /m"]\n[metrics]\n'
+                        'names = ["final_polarization"]\n')
+    assert run_sweep(sweep, tmp_path / "out", workers=0).complete
+    ds = open_results(tmp_path / "out")
+    assert set(ds.data_vars) == {"final_polarization", "done", "session", "run_seconds", "seed"}
+    assert ds["final_polarization"].notnull().all()
 
 
 def test_a_base_scenario_file_is_found_next_to_the_sweep(tmp_path):

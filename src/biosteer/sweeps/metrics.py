@@ -113,24 +113,29 @@ def split(ds: xr.Dataset, settings: MetricSettings) -> bool:
 
 
 class Metric(NamedTuple):
-    """A summary metric: its function, the dtype it is stored with and its attributes."""
+    """A summary metric: its function, the dtype it is stored with, its attributes and the
+    law diagnostics it reads (``polarization`` is recorded for every law)."""
 
     fn: Callable[[xr.Dataset, MetricSettings], Any]
     dtype: type
     attrs: dict[str, str]
+    needs: tuple[str, ...] = ()
 
 
 METRICS: dict[str, Metric] = {
     "final_contrast": Metric(final_contrast, np.float64,
-                             {"units": "1", "long_name": "Theta = sum_i Theta_i at the end"}),
+                             {"units": "1", "long_name": "Theta = sum_i Theta_i at the end"},
+                             ("flock_contrast",)),
     "final_polarization": Metric(final_polarization, np.float64,
                                  {"units": "1", "long_name": "|mean_i x_i| at the end"}),
     "n_groups": Metric(final_groups, np.int64,
-                       {"units": "1", "long_name": "number of groups at the end"}),
+                       {"units": "1", "long_name": "number of groups at the end"},
+                       ("n_groups",)),
     "time_to_align": Metric(time_to_align, np.float64,
                             {"units": "s", "long_name": "time until aligned for good, "
-                             "NaN = not aligned at the end"}),
-    "split": Metric(split, np.bool_, {"long_name": "more than one group at the end"}),
+                             "NaN = not aligned at the end"}, ("flock_contrast",)),
+    "split": Metric(split, np.bool_, {"long_name": "more than one group at the end"},
+                    ("n_groups",)),
 }
 
 

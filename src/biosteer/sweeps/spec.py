@@ -32,7 +32,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import hashlib
-import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -46,41 +45,15 @@ from biosteer.config.loader import load_dataclass
 from biosteer.laws.registry import get_law
 from biosteer.scenarios.spec import InitialSpec, Scenario, SpeedSpec, read_table
 from biosteer.scenarios.spec import scenario_from_table as _scenario_from_table
-from biosteer.sweeps.metrics import MetricSettings
-from biosteer.units import TIME, Dimension, UnitError, to_si
+from biosteer.sweeps.metrics import METRICS, MetricSettings
+from biosteer.sweeps.sampling import Parameter, grid_parameter, random_parameter
+from biosteer.units import TIME, Dimension
 
 SAMPLES = ("grid", "random")
 _TOP_KEYS = ("name", "description", "base", "sample", "samples", "sample_seed", "replicates",
              "keep_trajectories", "runs_per_task", "fixed", "parameters", "metrics", "figures")
 _SCALARS: dict[str, Dimension | None] = {"dimension": None, "n_agents": None, "duration": TIME,
                                           "dt": TIME, "record_every": None, "seed": None}
-_RANGE_KEYS = ("low", "high", "log", "integer")
-
-
-@dataclass(frozen=True)
-class Parameter:
-    """One swept parameter.
-
-    Attributes
-    ----------
-    key : dotted scenario key, e.g. ``"law.k"``.
-    values : the value of each grid line (grid) or of each sample (random), as written in
-        the file or drawn (SI numbers).
-    coords : the same values in SI (numbers) or as strings: the store's coordinate.
-    units : SI unit of ``coords`` ("" for counts, choices and dimensionless values).
-    scale : "log" for a log-uniform random range (figures use a log axis), else "linear".
-    """
-
-    key: str
-    values: tuple[Any, ...]
-    coords: tuple[Any, ...]
-    units: str = ""
-    scale: str = "linear"
-
-    @property
-    def name(self) -> str:
-        """The store's name for the parameter: the key with dots as underscores."""
-        return self.key.replace(".", "_")
 
 
 @dataclass(frozen=True)
@@ -199,65 +172,6 @@ def _set(table: dict[str, Any], key: str, value: Any) -> None:
     node[last] = value
 
 
-def _units(dim: Dimension | None) -> str:
-    return "" if dim is None or (dim.length == 0 and dim.time == 0) else dim.describe()
-
-
-def _coord(value: Any, dim: Dimension | None, where: str) -> Any:
-    if isinstance(value, Mapping | list | tuple):
-        raise ConfigError(f"{where}: expected a single number, string or boolean, got {value!r}")
-    if dim is None:
-        return value
-    try:
-        return to_si(value, dim, where)
-    except UnitError as err:
-        raise ConfigError(str(err)) from None
-
-
-def _grid_parameter(key: str, raw: Any, dim: Dimension | None, where: str) -> Parameter:
-    if not isinstance(raw, list) or not raw:
-        raise ConfigError(f"{where}: a grid needs a non-empty list of values, got {raw!r}")
-    coords = tuple(_coord(v, dim, f"{where}[{i}]") for i, v in enumerate(raw))
-    if len(set(coords)) != len(coords):
-        raise ConfigError(f"{where}: values repeat in {raw!r}")
-    return Parameter(key, tuple(raw), coords, _units(dim))
-
-
-def _random_parameter(key: str, raw: Any, dim: Dimension | None, where: str, samples: int,
-                      rng: np.random.Generator) -> Parameter:
-    if isinstance(raw, list) and raw:
-        picks = rng.integers(0, len(raw), samples)
-        coords = [_coord(v, dim, f"{where}[{i}]") for i, v in enumerate(raw)]
-        return Parameter(key, tuple(raw[i] for i in picks), tuple(coords[i] for i in picks),
-                         _units(dim))
-    if not isinstance(raw, Mapping):
-        raise ConfigError(f"{where}: expected a list of choices or a table "
-                          f"{{low = ..., high = ...[, log = true][, integer = true]}}")
-    for k in raw:
-        if k not in _RANGE_KEYS:
-            raise ConfigError(f"{where}.{k}: unknown key; allowed keys: {', '.join(_RANGE_KEYS)}")
-    for k in ("low", "high"):
-        if k not in raw:
-            raise ConfigError(f"{where}.{k}: required key is missing")
-    low, high = (float(_coord(raw[k], dim, f"{where}.{k}")) for k in ("low", "high"))
-    log, integer = bool(raw.get("log", False)), bool(raw.get("integer", False))
-    if not high > low:
-        raise ConfigError(f"{where}.high: must be > low = {raw['low']!r}, got {raw['high']!r}")
-    if log and not low > 0:
-        raise ConfigError(f"{where}.low: a log range needs low > 0, got {raw['low']!r}")
-    if log and integer:
-        raise ConfigError(f"{where}.log: cannot be combined with integer = true")
-    if integer:
-        values: tuple[Any, ...] = tuple(int(v) for v in rng.integers(math.ceil(low),
-                                                                     math.floor(high) + 1,
-                                                                     samples))
-    elif log:
-        values = tuple(float(v) for v in np.exp(rng.uniform(np.log(low), np.log(high), samples)))
-    else:
-        values = tuple(float(v) for v in rng.uniform(low, high, samples))
-    return Parameter(key, values, values, _units(dim), "log" if log else "linear")
-
-
 def _whole(table: Mapping[str, Any], key: str, default: int, least: int) -> int:
     value = table.get(key, default)
     if isinstance(value, bool) or not isinstance(value, int) or value < least:
@@ -296,10 +210,14 @@ def sweep_from_table(table: Mapping[str, Any], text: str = "", base_dir: Path | 
     for section in ("fixed", "parameters", "metrics", "figures"):
         if not isinstance(table.get(section, {}), Mapping):
             raise ConfigError(f"{section}: expected a table")
-    for key, value in _flatten(table.get("fixed", {})).items():
+    fixed = _flatten(table.get("fixed", {}))
+    for key, value in fixed.items():
         resolve_key(key, law_cls, f"fixed.{key}")
         _set(base, key, value)
     raw_params = _flatten(table.get("parameters", {}))
+    for key in raw_params:
+        if key in fixed:
+            raise ConfigError(f"fixed.{key}: also swept in [parameters]; keep one of them")
     if not raw_params:
         raise ConfigError("parameters: at least one swept parameter is needed, "
                           "e.g. \"law.k\" = [1, 2, 3]")
@@ -317,8 +235,8 @@ def sweep_from_table(table: Mapping[str, Any], text: str = "", base_dir: Path | 
     for key, raw in raw_params.items():
         where = f"parameters.{key}"
         dim = resolve_key(key, law_cls, where)
-        params.append(_grid_parameter(key, raw, dim, where) if sample == "grid"
-                      else _random_parameter(key, raw, dim, where, samples, rng))
+        params.append(grid_parameter(key, raw, dim, where) if sample == "grid"
+                      else random_parameter(key, raw, dim, where, samples, rng))
     metrics = load_dataclass(MetricSettings, table.get("metrics"), "metrics")
     figures = load_dataclass(FigureSettings, table.get("figures"), "figures")
     keys = [p.key for p in params]
@@ -327,6 +245,8 @@ def sweep_from_table(table: Mapping[str, Any], text: str = "", base_dir: Path | 
         if chosen and chosen not in keys:
             raise ConfigError(f"figures.{axis}: {chosen!r} is not swept; choose from "
                               f"{', '.join(keys)}")
+    scenarios = _scenarios(base, tuple(params), sample, replicates)
+    _check_metrics(scenarios, metrics)
     return Sweep(
         name=str(table.get("name", Path(source).stem)),
         description=str(table.get("description", "")),
@@ -338,7 +258,7 @@ def sweep_from_table(table: Mapping[str, Any], text: str = "", base_dir: Path | 
         keep_trajectories=keep,
         runs_per_task=None if runs_per_task == "auto" else runs_per_task,
         text=text,
-        scenarios=_scenarios(base, tuple(params), sample, replicates),
+        scenarios=scenarios,
     )
 
 
@@ -365,6 +285,24 @@ def _scenarios(base: dict[str, Any], params: tuple[Parameter, ...], sample: str,
             except ConfigError as err:
                 raise ConfigError(f"parameters: {where}: {err}") from None
     return tuple(out)
+
+
+def _check_metrics(scenarios: tuple[Scenario, ...], metrics: MetricSettings) -> None:
+    """Refuse metrics that read diagnostics the law does not record, found by applying the
+    law once to the smallest run's initial state (every run has the same law)."""
+    from biosteer.scenarios.run import build_initial, build_law
+
+    sc = min(scenarios, key=lambda s: s.n_agents)
+    initial = build_initial(sc)
+    recorded = set(build_law(sc, initial)(initial).diagnostics)
+    usable = [n for n in METRICS if set(METRICS[n].needs) <= recorded]
+    for name in metrics.selected:
+        missing = [v for v in METRICS[name].needs if v not in recorded]
+        if missing:
+            raise ConfigError(
+                f"metrics.names: {name!r} needs the {missing[0]!r} diagnostic, which law "
+                f"{sc.law!r} does not record; with this law choose from {', '.join(usable)}"
+            )
 
 
 def loads_sweep(text: str, base_dir: Path | None = None) -> Sweep:
