@@ -382,6 +382,26 @@ def test_a_sweep_interrupted_with_ctrl_c_and_resumed_has_every_run_exactly_once(
     assert_store_equals(final, sweep, serial_metrics(sweep))
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.mark.timeout(120)
+def test_an_unreachable_scheduler_is_an_error_naming_the_option(tmp_path, monkeypatch):
+    from biosteer.sweeps import runner
+
+    monkeypatch.setattr(runner, "CONNECT_SECONDS", 1.0)
+    sweep = load_sweep(small_sweep(tmp_path, duration="1 s", replicates=1))
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    with pytest.raises(ConfigError, match="--scheduler: no Dask scheduler answers"):
+        run_sweep(sweep, tmp_path / "out", scheduler=address)
+    assert not (tmp_path / "out" / ".writer.lock").exists()
+
+
 @pytest.fixture
 def dask_cluster(tmp_path):
     """A ``dask scheduler`` and two ``dask worker`` processes (no nanny) on 127.0.0.1, on

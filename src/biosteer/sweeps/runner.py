@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from biosteer.config.errors import ConfigError
 from biosteer.geometry.state import AgentState
 from biosteer.laws.base import Controls, polarization
 from biosteer.scenarios.run import run_scenario
@@ -44,6 +45,12 @@ TASK_SECONDS = 0.25
 
 DRAIN_SECONDS = 10.0
 """After Ctrl-C, how long to wait for each finished task's result to come back, s."""
+
+CONNECT_SECONDS = 20.0
+"""How long to try to reach a ``--scheduler``, s."""
+
+WORKER_WAIT_SECONDS = 60.0
+"""How long to wait for a ``--scheduler`` to have at least one worker, s."""
 
 ProgressFn = Callable[[int, int], None]
 
@@ -268,8 +275,7 @@ def _run_on_dask(sweep: Sweep, pending: Sequence[int], writer: _Writer, schedule
                                        silence_logs=logging.ERROR)
             client = Client(cluster)
         else:
-            client = Client(scheduler, timeout="20s")
-            client.wait_for_workers(1, timeout=60)
+            client = _connect(Client, scheduler)
         n_workers = max(1, len(client.scheduler_info()["workers"]))
         batches = plan_batches(sweep, pending, n_workers)
         token = uuid.uuid4().hex[:8]
@@ -297,6 +303,24 @@ def _run_on_dask(sweep: Sweep, pending: Sequence[int], writer: _Writer, schedule
             client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _connect(client_cls: Any, address: str) -> Any:
+    """A client of the scheduler at ``address`` once it has a worker; errors name the
+    option."""
+    try:
+        client = client_cls(address, timeout=CONNECT_SECONDS)
+    except (OSError, TimeoutError) as err:
+        raise ConfigError(f"--scheduler: no Dask scheduler answers at {address} ({err})"
+                          ) from None
+    try:
+        client.wait_for_workers(1, timeout=WORKER_WAIT_SECONDS)
+    except TimeoutError:
+        client.close()
+        raise ConfigError(f"--scheduler: the scheduler at {address} has had no worker for "
+                          f"{WORKER_WAIT_SECONDS:g} s; start one with "
+                          f"`dask worker {address}`") from None
+    return client
 
 
 def _collect(future: Any, batch: Sequence[int], writer: _Writer,
