@@ -51,8 +51,9 @@ def test_experiment_1_over_dds_matches_in_process(tmp_path: Path) -> None:
     mcap = tmp_path / "run.mcap"
     out = tmp_path / "run.nc"
     testbed = [BIOSTEER, "testbed", *lab_args(DOMAIN), "--duration", "60"]
+    rrd = tmp_path / "run.rrd"
     deploy = [BIOSTEER, "deploy", *lab_args(DOMAIN), "--duration", str(DURATION),
-              "--log", str(mcap), "--out", str(out)]
+              "--log", str(mcap), "--out", str(out), "--rrd", str(rrd)]
     env = dds_env(DOMAIN)
     with running(testbed, DOMAIN, tmp_path / "testbed.log"), \
             running(deploy, DOMAIN, tmp_path / "deploy.log") as dep:
@@ -82,10 +83,27 @@ def test_experiment_1_over_dds_matches_in_process(tmp_path: Path) -> None:
         assert float(ds["polarization"].values[-1]) > 0.99
         assert np.all(np.isfinite(ds["sent_turn_rate"].values if "sent_turn_rate" in ds
                                   else ds["turn_rate"].values))
+    # The common heading is not a sharp outcome: sonar avoidance among the closely packed start
+    # dominates the transient, and in process alone it spreads over -142..-169 deg across
+    # motion-capture noise seeds and +0..40 ms of actuation latency (measured). Over DDS it must
+    # land in that spread.
     gap = np.angle(np.exp(1j * (_mean_heading(over_dds) - _mean_heading(local))))
-    assert abs(gap) < np.radians(10), f"common headings differ by {np.degrees(gap):.1f} deg"
+    assert abs(gap) < np.radians(30), f"common headings differ by {np.degrees(gap):.1f} deg"
     # the log converts to the same results layout
     logged = log_to_dataset(mcap)
-    assert logged.sizes["agent"] == 8 and logged.sizes["time"] >= over_dds.sizes["time"] - 2
-    np.testing.assert_allclose(logged["flock_contrast"].values[-1],
-                               over_dds["flock_contrast"].values[-1], atol=1e-9)
+    assert logged.sizes["agent"] == 8 and logged.sizes["time"] == over_dds.sizes["time"]
+    np.testing.assert_allclose(logged["flock_contrast"].values, over_dds["flock_contrast"].values,
+                               atol=1e-12)
+    np.testing.assert_allclose(logged["turn_rate"].values, over_dds["sent_turn_rate"].values,
+                               atol=1e-12)
+    # an independent ROS 2 reader decodes the same commands from the log
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with mcap.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert reader.get_summary().schemas[1].name == "geometry_msgs/msg/PoseStamped"
+        turns = [m.angular.z for _, _, _, m in reader.iter_decoded_messages(topics=["/p1/cmd_vel"])]
+    np.testing.assert_allclose(turns, over_dds["sent_turn_rate"].values[:, 0], atol=1e-12)
+    # the viewer stream was recorded
+    assert rrd.exists() and rrd.stat().st_size > 10_000
