@@ -105,3 +105,52 @@ def test_sigkilled_deploy_leaves_robots_stopped_and_its_log_readable(tmp_path: P
     first, final = np.asarray(late[0]["x"]), np.asarray(late[-1]["x"])
     moved = np.linalg.norm(final - first, axis=1)
     assert np.all(moved < 0.01), f"robots still moving after deploy died: {moved}"
+
+
+ESTOP = """
+import sys, time
+from biosteer.runtime import dds
+from biosteer.runtime.messages import Bool
+cfg = dds.DdsConfig.loopback(int(sys.argv[1]))
+w = dds.writer(cfg, "/estop", Bool, dds.reliable_qos())
+time.sleep(1.0)  # discovery
+for value, seconds in ((True, 1.5), (False, 1.0)):
+    end = time.time() + seconds
+    while time.time() < end:
+        w.write(Bool(value))
+        time.sleep(0.1)
+print("done", flush=True)
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_estop_topic_stops_every_robot_until_released(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from test_ros_procs import dds_env
+
+    domain = 124
+    mcap = tmp_path / "estop.mcap"
+    with running([BIOSTEER, "testbed", *lab_args(domain), "--duration", "40"], domain,
+                 tmp_path / "testbed.log"), \
+            running([BIOSTEER, "deploy", *lab_args(domain), "--duration", "9", "--log",
+                     str(mcap)], domain, tmp_path / "deploy.log") as dep:
+        wait_for(lambda: mcap.exists() and len(read_ticks(mcap)[1]) > 25, 60, "ticks logged")
+        done = subprocess.run([sys.executable, "-c", ESTOP, str(domain)], env=dds_env(domain),
+                              capture_output=True, text=True, timeout=30)
+        assert "done" in done.stdout, done.stderr
+        assert dep.wait(60) == 0, (tmp_path / "deploy.log").read_text()
+    ds = log_to_dataset(mcap)
+    v, valid = ds["speed"].values, ds["pose_valid"].values
+    all_stopped = np.all(v == 0.0, axis=1)
+    assert all_stopped.sum() >= 25, "1.5 s of e-stop should stop everyone for ~37 ticks"
+    stops = np.nonzero(all_stopped)[0]
+    # outside the e-stop a robot stops only when its watchdog says so (a loaded CPU can delay
+    # a pose past 3 periods)
+    moving = (v > 0) | ~valid
+    assert np.all(moving[stops[-1] + 3:]), "robots resume after the release"
+    assert np.all(moving[: stops[0]])
+    assert np.mean(v[stops[-1] + 3:] > 0) > 0.9
+    assert stops[-1] - stops[0] + 1 <= all_stopped.sum() + 3, "one stretch of e-stop"
