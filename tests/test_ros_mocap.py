@@ -56,3 +56,43 @@ def test_unreachable_systems_fail_within_the_timeout(kind: str) -> None:
     with pytest.raises((TimeoutError, RuntimeError, OSError)):
         MocapPoseSource.connect(spec, ["p1"])
     assert time.monotonic() - start < 10 * 0.3 * 2 + 2
+
+
+DEPLOY_FROM_MOCAP = """
+import json, sys
+import numpy as np
+from biosteer.runtime import dds
+from biosteer.runtime.deploy import TimingSummary, deploy
+from biosteer.runtime.lab import load_lab
+from biosteer.runtime.mocap import MocapPoseSource, MovingMocap
+from biosteer.runtime.ros2_backend import Ros2Backend
+lab = load_lab(sys.argv[1], ["dds.domain_id=" + sys.argv[2]])
+dds.configure(lab.dds)
+system = MovingMocap(lab.names, rate=100.0, dropout=0.2, seed=3)
+poses = MocapPoseSource(system, [r.body for r in lab.robots], timeout=0.2)
+ds = deploy(lab, duration=3.0, backend=Ros2Backend(lab.robots, lab.dds, poses=poses))
+t = TimingSummary.of(ds)
+print(json.dumps({"ticks": t.ticks, "age_p99": t.pose_age_p99,
+                  "valid": float(ds["pose_valid"].values.mean()),
+                  "finite": bool(np.isfinite(ds["sent_turn_rate"].values).all())}))
+"""
+
+
+@pytest.mark.timeout(90)
+def test_deploy_reads_poses_straight_from_motion_capture(tmp_path: object) -> None:
+    """The whole deploy path with poses from a (moving, occluding) motion-capture system."""
+    import json
+    import subprocess
+    import sys
+
+    from test_ros_procs import LAB, ROOT, dds_env
+
+    domain = 131
+    done = subprocess.run([sys.executable, "-c", DEPLOY_FROM_MOCAP, str(LAB), str(domain)],
+                          env=dds_env(domain), capture_output=True, text=True, timeout=80,
+                          cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result["ticks"] == 76 and result["finite"]
+    assert result["valid"] > 0.99  # 20 % occlusion per frame never starves a robot for 3 periods
+    assert result["age_p99"] < 0.05
