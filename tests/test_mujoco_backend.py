@@ -39,6 +39,7 @@ PERIOD = 0.04
 EXACT = TestbedConfig(
     arena=(20.0, 20.0),
     arena_centre=(0.0, 0.0),
+    wheel_noise=0.0,
     mocap=MocapConfig(position_noise=0.0, heading_noise=0.0, dropout_probability=0.0),
     sonar=SonarConfig(noise=0.0),
 )
@@ -131,6 +132,18 @@ def test_wheel_limits_bound_the_commanded_turn_rate():
     assert backend.commanded_turn_rate[0] == pytest.approx(PIONEER_3DX.max_turn_rate)
     wheel = 0.5 * PIONEER_3DX.axle_track * PIONEER_3DX.max_turn_rate
     assert backend.commanded_forward_speed[0] == pytest.approx(PIONEER_3DX.max_wheel_speed - wheel)
+
+
+def test_wheel_noise_is_seeded_and_runs_repeat_exactly():
+    noisy = replace(EXACT, wheel_noise=0.005)
+
+    def heading_after(config, seed):
+        backend = MujocoBackend(np.zeros((1, 2)), np.zeros(1), config, seed=seed)
+        return drive(backend, 0.2, 0.0, 3.0)[1][-1, 0]
+
+    assert heading_after(EXACT, 1) == heading_after(EXACT, 2) == pytest.approx(0.0, abs=1e-9)
+    assert heading_after(noisy, 1) == heading_after(noisy, 1)
+    assert abs(heading_after(noisy, 1) - heading_after(noisy, 2)) > 1e-4
 
 
 def test_sonar_sees_walls_at_the_kinematic_ranges_and_the_closed_form():
@@ -228,7 +241,8 @@ def test_tva_flock_aligns_through_the_control_loop_and_turns_as_the_wheel_model_
     rng = np.random.default_rng(3)
     position = np.stack(np.meshgrid(np.arange(4) * 0.8, np.arange(2) * 0.8), -1).reshape(-1, 2)
     heading = rng.uniform(-np.pi, np.pi, 8)
-    backend = MujocoBackend(position, heading, TestbedConfig(), seed=1)
+    config = TestbedConfig(wheel_noise=0.0)  # the replay below must see the same wheels
+    backend = MujocoBackend(position, heading, config, seed=1)
     assert isinstance(backend, testbed_backend.TestbedBackend)
     commands, truth, clock = [], [], []
 
@@ -246,7 +260,7 @@ def test_tva_flock_aligns_through_the_control_loop_and_turns_as_the_wheel_model_
     assert {"commanded_turn_rate", "achieved_turn_rate"} <= set(ds.data_vars)
     # replay the same commands through the kinematic wheel model (same limits, latency, ramp,
     # wheel lag): MuJoCo's achieved turning rates follow it, transients included
-    replay = KinematicBackend(position, heading, TestbedConfig(), seed=1)
+    replay = KinematicBackend(position, heading, config, seed=1)
     replayed = []
     for command, tick, after in zip(commands, clock, [*clock[1:], clock[-1] + PERIOD], strict=True):
         replay.wait_until(tick)

@@ -5,7 +5,9 @@ rate) per robot; ``wait_until`` integrates the physics up to the next period wit
 that divides the period exactly (a period that is not a whole number of physics steps is
 refused, as dm_control refuses it). Commands become wheel-speed set-points within the P3-DX
 limits, reach the wheels after the actuation latency, ramp at the wheel acceleration limit and
-are tracked by the velocity actuators (first order, ``wheel_time_constant``).
+are tracked by the velocity actuators (first order, ``wheel_time_constant``). As in the
+kinematic backend, each moving wheel's set-point carries a random error (``wheel_noise``,
+redrawn every control period) for the floor irregularities a flat MuJoCo floor lacks.
 
 Poses go through the shared motion-capture model (noise, latency, dropouts); sonars are cast
 with ``mj_multiRay`` at the control rate (``mujoco_model.cast_sonars``); chassis contacts with
@@ -92,7 +94,8 @@ class MujocoBackend:
     heading : (n,) float, rad, counter-clockwise from world x.
     config : TestbedConfig: rate, latencies, arena, motion capture, sonar, predator and the
         physics settings ``config.mujoco`` (whose ``timestep`` must divide ``config.period``).
-    seed : int, seeds every random draw (motion-capture noise and dropouts, sonar noise).
+    seed : int, seeds every random draw (motion-capture noise and dropouts, sonar noise, wheel
+        noise), with the kinematic backend's streams.
     names : n robot names (default ``r0 .. r{n-1}``).
     spec : robot geometry and limits.
 
@@ -145,6 +148,8 @@ class MujocoBackend:
         m = self.index.body.shape[0]
         # the kinematic backend's streams: the same seed draws the same noise in both
         self._sonar_rng = np.random.default_rng([seed, 8])
+        self._wheel_rng = np.random.default_rng([seed, 9])
+        self._slip = np.zeros((m, 2))  # m/s, this period's rim-speed error (wheel_noise)
         self._mocap = MotionCapture(config.mocap, m, np.random.default_rng([seed, 7]))
         self._step = 0
         self._next_capture = 0.0
@@ -185,8 +190,8 @@ class MujocoBackend:
         actuators = self.index.actuator
         radius = self.spec.wheel_radius
         while self._step < last:
-            if self._driver is not None and self._step % self.substeps == 0:
-                self._drive_predator()
+            if self._step % self.substeps == 0:
+                self._start_period()
             while self._pending and self._pending[0][0] <= self._step:
                 _, rows, wheels = self._pending.popleft()
                 self._target[rows] = wheels
@@ -196,7 +201,7 @@ class MujocoBackend:
                 self._ramp = np.where(
                     np.abs(gap) <= dv, self._target, self._ramp + np.sign(gap) * dv
                 )
-                data.ctrl[actuators] = self._ramp / radius
+                data.ctrl[actuators] = (self._ramp + self._slip * (self._ramp != 0)) / radius
                 self._settled = bool(np.all(self._ramp == self._target))
             mj.mj_step(model, data)
             self._step += 1
@@ -303,9 +308,17 @@ class MujocoBackend:
         self._pending.append((self._step + self._latency_steps, rows, wheels))
         return wheels.mean(axis=1), (wheels[:, 1] - wheels[:, 0]) / self.spec.axle_track
 
+    def _start_period(self) -> None:
+        """A new control period: redraw the rim-speed errors, let the predator's pilot act."""
+        if self.config.wheel_noise > 0:
+            self._slip = self._wheel_rng.normal(0.0, self.config.wheel_noise, self._slip.shape)
+            self._settled = False  # rewrite the wheels' set-points with the new errors
+        if self._driver is not None:
+            self._drive_predator()
+
     def _drive_predator(self) -> None:
-        """At each period's start, the predator's pilot sets its wheels (as in the kinematic
-        backend: it sits on the robot, so no radio latency)."""
+        """The predator's pilot sets its wheels (as in the kinematic backend: it sits on the
+        robot, so no radio latency)."""
         assert self._driver is not None
         position, heading = self._truth()
         n = len(self._names)
