@@ -2,11 +2,11 @@
 
 Every robot is built from ``PIONEER_3DX``: a free-floating chassis box, two driven wheels on
 hinges (a sphere collision geom of the wheel radius, a cylinder for looks only: cylinder
-contacts scrub and resist turning, FIELD-NOTES measured 0.36-0.44 rad/s achieved for 0.5
-commanded, spheres track 0.49-0.50), a frictionless rear caster and one velocity actuator per
-wheel. The body origin is the axle midpoint, which is the pose the motion capture reports.
+contacts scrub and resist turning; in this model, turning in place at 0.5 rad/s commanded,
+cylinders achieve 0.18 rad/s and spheres 0.499), a frictionless rear caster and one velocity
+actuator per wheel. The body origin is the axle midpoint: the pose the motion capture reports.
 
-Geom groups and collision bits are chosen so that sonar rays (``mj_ray`` with the group mask
+Geom groups and collision bits are chosen so that sonar rays (``mj_multiRay``, group mask
 ``SONAR_GROUPS``) see chassis boxes and walls only, never wheels, casters or the floor:
 
 - group 0: chassis boxes and walls (seen by the sonars; collide with each other);
@@ -17,7 +17,8 @@ A contact takes the larger ``condim`` and friction of its two geoms, so the floo
 ``condim="1"``: the wheels (``condim="3"``) get their friction, the caster (``condim="1"``)
 rolls freely.
 
-MuJoCo is imported lazily, in ``compile_model`` only.
+MuJoCo is imported lazily, inside the functions that need it; building the MJCF text does
+not.
 """
 
 from __future__ import annotations
@@ -97,11 +98,15 @@ class MujocoModelParams:
         )  # fmt: skip
         for name in positive:
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not (
+                isinstance(value, int | float) and math.isfinite(value) and value > 0
+            ):
                 raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
         for name in ("body_friction", "ground_clearance"):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+            if isinstance(value, bool) or not (
+                isinstance(value, int | float) and math.isfinite(value) and value >= 0
+            ):
                 raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator: must be one of {INTEGRATORS}, got {self.integrator!r}")
@@ -177,10 +182,7 @@ def _robot_xml(
         f'friction="{p.body_friction:.6g} 0.005 0.0001" rgba="{rgba}"/>'
         f'<geom name="{prefix}_caster" type="sphere" size="{p.caster_radius:.6g}" '
         f'pos="{-p.caster_offset:.6g} 0 {caster_z:.6g}" group="3" {_ROLLING} condim="1" '
-        f'mass="0"/>'
-        f'<site name="{prefix}_sonar" pos="0 0 {p.sonar_height - r:.6g}"/>'
-        + "".join(wheels)
-        + "</body>"
+        f'mass="0"/>' + "".join(wheels) + "</body>"
     )
     return body, "".join(actuators)
 
