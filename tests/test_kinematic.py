@@ -39,7 +39,7 @@ def test_satisfies_both_protocols():
 
 
 def test_straight_run_matches_the_ramp_and_lag_closed_form():
-    cfg = TestbedConfig(mocap=EXACT, actuation_latency=0.03)
+    cfg = TestbedConfig(mocap=EXACT, wheel_noise=0.0, actuation_latency=0.03)
     be = KinematicBackend(np.zeros((1, 2)), np.zeros(1), cfg)
     drive(be, 0.2, 0.0, 4.0)
     x = be.true_poses().position[0, 0]
@@ -53,7 +53,7 @@ def test_straight_run_matches_the_ramp_and_lag_closed_form():
 
 
 def test_constant_turn_is_a_circle_of_radius_v_over_omega():
-    cfg = TestbedConfig(mocap=EXACT)
+    cfg = TestbedConfig(mocap=EXACT, wheel_noise=0.0)
     be = KinematicBackend(np.zeros((1, 2)), np.zeros(1), cfg)
     record = []
     drive(be, 0.2, 0.5, 20.0, record=record)
@@ -68,7 +68,7 @@ def test_constant_turn_is_a_circle_of_radius_v_over_omega():
 
 
 def test_no_motion_before_the_actuation_latency():
-    cfg = TestbedConfig(mocap=EXACT, actuation_latency=0.1)
+    cfg = TestbedConfig(mocap=EXACT, wheel_noise=0.0, actuation_latency=0.1)
     be = KinematicBackend(np.zeros((1, 2)), np.zeros(1), cfg)
     be.send(Command(np.array([0.5]), np.array([0.0])))
     be.wait_until(0.096)
@@ -84,7 +84,7 @@ def test_wheel_limits_cap_speed_and_keep_the_turn():
     turn = (wheels[1, 1] - wheels[1, 0]) / PIONEER_3DX.axle_track
     assert turn == pytest.approx(2.0)
     be = KinematicBackend(np.zeros((1, 2)), np.zeros(1),
-                          TestbedConfig(mocap=EXACT, arena=(40.0, 40.0)))
+                          TestbedConfig(mocap=EXACT, wheel_noise=0.0, arena=(40.0, 40.0)))
     drive(be, 5.0, 0.0, 6.0)
     x0 = be.true_poses().position[0, 0]
     drive(be, 5.0, 0.0, 1.0)
@@ -99,7 +99,7 @@ def test_unicycle_step_is_exact_for_arcs_and_lines():
 
 
 def test_head_on_robots_touch_but_never_interpenetrate():
-    cfg = TestbedConfig(mocap=EXACT)
+    cfg = TestbedConfig(mocap=EXACT, wheel_noise=0.0)
     be = KinematicBackend(np.array([[-1.0, 0.0], [1.0, 0.02]]), np.array([0.0, np.pi]), cfg)
     record = []
     drive(be, 0.3, 0.0, 8.0, record=record)
@@ -111,7 +111,7 @@ def test_head_on_robots_touch_but_never_interpenetrate():
 
 
 def test_walls_hold_a_robot_that_drives_into_them():
-    cfg = TestbedConfig(mocap=EXACT, arena=(4.0, 4.0), arena_centre=(0.0, 0.0))
+    cfg = TestbedConfig(mocap=EXACT, wheel_noise=0.0, arena=(4.0, 4.0), arena_centre=(0.0, 0.0))
     be = KinematicBackend(np.array([[1.0, 0.0]]), np.array([0.2]), cfg)
     record = []
     drive(be, 0.4, 0.0, 10.0, record=record)
@@ -172,7 +172,7 @@ def test_same_seed_same_run_other_seed_other_noise():
 def test_predator_is_an_extra_body_outside_the_names():
     pred = PredatorConfig(enabled=True, mode="path", start=(0.0, -2.0), heading=math.pi / 2,
                           speed=0.2, waypoints=((0.0, 0.0),))
-    cfg = replace(TestbedConfig(mocap=EXACT), predator=pred)
+    cfg = replace(TestbedConfig(mocap=EXACT, wheel_noise=0.0), predator=pred)
     be = KinematicBackend(np.array([[3.0, 0.0]]), np.zeros(1), cfg)
     assert be.names == ("r0",)
     drive(be, 0.0, 0.0, 12.0)
@@ -180,3 +180,16 @@ def test_predator_is_an_extra_body_outside_the_names():
     assert pose is not None and pose.position.shape == (1, 2)
     np.testing.assert_allclose(pose.position[0], [0.0, 0.0], atol=0.12)
     assert be.read_poses().position.shape == (1, 2)
+
+
+def test_wheel_noise_perturbs_a_straight_run_by_about_its_size():
+    rows = []
+    for seed in range(6):
+        be = KinematicBackend(np.zeros((1, 2)), np.zeros(1),
+                              TestbedConfig(mocap=EXACT, wheel_noise=0.005), seed=seed)
+        drive(be, 0.2, 0.0, 10.0)
+        rows.append(be.true_poses().heading[0])
+    spread = np.std(rows)
+    # heading random walk: per period std 0.04 * sqrt(2) * 0.005 / 0.33, over 250 periods
+    expected = 0.04 * math.sqrt(2) * 0.005 / PIONEER_3DX.axle_track * math.sqrt(250)
+    assert 0.3 * expected < spread < 3 * expected

@@ -172,6 +172,9 @@ class TestbedConfig:
         (8 ms). The MuJoCo backend uses ``mujoco.timestep``.
     actuation_latency : s, from ``send`` to the wheels' new set-points (30 ms: a WiFi hop and
         one ARIA command cycle).
+    wheel_noise : m/s, standard deviation of a random error of each wheel's rim speed, drawn
+        anew every control period: wheel slip and floor irregularities that a real robot has
+        and a perfect kinematic model lacks (5 mm/s).
     arena : (width, height) m, inner size of the walled arena (8 m x 8 m).
     arena_centre : (x, y) m, or omitted: the centre of the robots' start positions.
     body_radius : m, each robot is a disc of this radius for contacts and sonar echoes in the
@@ -191,6 +194,7 @@ class TestbedConfig:
     rate_hz: float = field(default=25.0, metadata={"unit": FREQUENCY})
     physics_dt: float = field(default=0.008, metadata={"unit": TIME})
     actuation_latency: float = field(default=0.030, metadata={"unit": TIME})
+    wheel_noise: float = field(default=0.005, metadata={"unit": SPEED})
     arena: tuple[float, float] = field(default=(8.0, 8.0), metadata={"unit": LENGTH})
     arena_centre: tuple[float, float] | None = field(default=None, metadata={"unit": LENGTH})
     body_radius: float = field(default=PIONEER_3DX.swing_radius, metadata={"unit": LENGTH})
@@ -217,6 +221,8 @@ class TestbedConfig:
                f"{period:g} s into whole steps")
         _check(_finite(self.actuation_latency) and self.actuation_latency >= 0,
                f"actuation_latency: must be >= 0 s, got {self.actuation_latency!r}")
+        _check(_finite(self.wheel_noise) and self.wheel_noise >= 0,
+               f"wheel_noise: must be >= 0 m/s, got {self.wheel_noise!r}")
         _check(len(self.arena) == 2 and all(_finite(v) and v > 0 for v in self.arena),
                f"arena: expected (width, height) > 0 in metres, got {self.arena!r}")
         _check(self.arena_centre is None or (len(self.arena_centre) == 2 and all(

@@ -4,9 +4,11 @@ Per robot, each command (forward speed, turning rate) is turned into left/right 
 set-points within the P3-DX limits (the forward speed gives way so that a turn is kept), reaches
 the wheels ``actuation_latency`` after ``send`` and is held until the next one. The set-point
 then ramps at the wheel acceleration limit (``max_accel``, ARIA's 300 mm/s^2) and each wheel
-follows it as a first-order lag (``wheel_time_constant``). Poses advance by the exact unicycle
-arc over each integration step (``physics_dt``). Robots are discs of ``body_radius`` (the swing
-radius): contacts with walls and each other are resolved (no interpenetration) and reported.
+follows it as a first-order lag (``wheel_time_constant``); a random rim-speed error
+(``wheel_noise``, redrawn every control period) stands for slip and floor irregularities.
+Poses advance by the exact unicycle arc over each integration step (``physics_dt``). Robots
+are discs of ``body_radius`` (the swing radius): contacts with walls and each other are
+resolved (no interpenetration) and reported.
 Poses reach the loop through the motion-capture model (noise, latency, dropouts); the sonars
 are cast when the loop reads them.
 
@@ -103,6 +105,8 @@ class KinematicBackend:
         m = pos.shape[0]
         rng = np.random.default_rng([seed, 7])
         self._sonar_rng = np.random.default_rng([seed, 8])
+        self._wheel_rng = np.random.default_rng([seed, 9])
+        self._slip = np.zeros((pos.shape[0], 2))
         self._position, start_contacts = resolve_contacts(pos, config.body_radius, self.bounds)
         self._heading = wrap_angle(head)
         self._wheels = np.zeros((m, 2))
@@ -142,12 +146,16 @@ class KinematicBackend:
             if self._steps % self._substeps == 0:
                 self._period_pairs.clear()
                 self._drive_predator()
+                if self.config.wheel_noise > 0:
+                    self._slip = self._wheel_rng.normal(0.0, self.config.wheel_noise,
+                                                        self._slip.shape)
             while self._pending and self._pending[0][0] <= self._t + 1e-12:
                 self._target[: self.n] = self._pending.popleft()[1]
             self._ramp += np.clip(self._target - self._ramp, -dv, dv)
             self._wheels += (self._ramp - self._wheels) * lag
-            speed = self._wheels.mean(axis=1)
-            turn = (self._wheels[:, 1] - self._wheels[:, 0]) / spec.axle_track
+            rim = self._wheels + self._slip * (np.abs(self._ramp) > 0)
+            speed = rim.mean(axis=1)
+            turn = (rim[:, 1] - rim[:, 0]) / spec.axle_track
             position, self._heading = unicycle_step(self._position, self._heading, speed, turn, h)
             self._steps += 1
             self._t = self._steps * h
