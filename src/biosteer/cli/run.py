@@ -21,8 +21,10 @@ from biosteer.cli.common import console, progress_bar, summary_table, user_error
               help="Replay the run in the Rerun web viewer on 127.0.0.1 (Ctrl-C ends).")
 @click.option("--rrd", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Save the viewer recording to this .rrd file.")
+@click.option("--backend", type=click.Choice(["kinematic", "mujoco"]), default=None,
+              help="Run on a simulated robot test-bed instead of the ideal simulation.")
 def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figures: bool,
-            view: bool, rrd: Path | None) -> None:
+            view: bool, rrd: Path | None, backend: str | None) -> None:
     """Run SCENARIO (a built-in name, see `biosteer scenarios`, or a TOML file).
 
     Writes OUT/result.nc (NetCDF, labelled arrays), OUT/scenario.toml and paper-style figures
@@ -40,8 +42,17 @@ def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figu
     folder = out if out is not None else Path("results") / sc.name
     folder.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    with progress_bar(f"{sc.name}: {sc.n_agents} agents", steps) as update:
-        ds = run_scenario(sc, progress=update)
+    if backend is not None:
+        from biosteer.testbed.run import check_runnable, run_on_testbed, scenario_testbed
+
+        with user_errors():
+            check_runnable(sc)
+            steps = round(sc.duration * scenario_testbed(sc, backend).rate_hz)
+        with progress_bar(f"{sc.name}: {sc.n_agents} robots ({backend})", steps) as update:
+            ds = run_on_testbed(sc, backend, progress=update)
+    else:
+        with progress_bar(f"{sc.name}: {sc.n_agents} agents", steps) as update:
+            ds = run_scenario(sc, progress=update)
     elapsed = time.perf_counter() - start
     path = save_result(ds, folder / "result.nc")
     (folder / "scenario.toml").write_text(sc.to_toml())
