@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from biosteer import __version__
 from biosteer.config.errors import ConfigError
 from biosteer.geometry.state import AgentState
 from biosteer.laws.base import Controls, polarization
@@ -320,7 +321,25 @@ def _connect(client_cls: Any, address: str) -> Any:
         raise ConfigError(f"--scheduler: the scheduler at {address} has had no worker for "
                           f"{WORKER_WAIT_SECONDS:g} s; start one with "
                           f"`dask worker {address}`") from None
+    try:
+        versions = client.run(biosteer_version)
+    except Exception as err:
+        client.close()
+        raise ConfigError(f"--scheduler: the workers at {address} cannot run biosteer "
+                          f"({type(err).__name__}: {err}); start them from the same "
+                          f"environment") from None
+    wrong = {w: v for w, v in versions.items() if v != __version__}
+    if wrong:
+        client.close()
+        worker, version = next(iter(wrong.items()))
+        raise ConfigError(f"--scheduler: worker {worker} has biosteer {version}, this "
+                          f"client {__version__}; start the workers from the same environment")
     return client
+
+
+def biosteer_version() -> str:
+    """The biosteer version importable where this runs (asked of each worker)."""
+    return __version__
 
 
 def _collect(future: Any, batch: Sequence[int], writer: _Writer,
