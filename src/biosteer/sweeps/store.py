@@ -92,25 +92,27 @@ def template(sweep: Sweep) -> xr.Dataset:
 def _take_lock(path: Path) -> Path:
     """Create the writer lock ``path`` holding this process's id; a lock left by a process
     that is gone is taken over, one held by a live process is an error."""
-    for _ in range(2):
-        try:
-            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
+    mine = path.with_name(f"{path.name}.{os.getpid()}")
+    mine.write_text(str(os.getpid()))
+    try:
+        for _ in range(2):
             try:
-                pid = int(path.read_text().strip() or 0)
-            except (OSError, ValueError):
-                pid = 0
-            if pid and _alive(pid):
-                raise ConfigError(
-                    f"--out: {path.parent} is being written by another sweep client "
-                    f"(process {pid}); wait for it to end or choose another folder"
-                ) from None
-            path.unlink(missing_ok=True)
-            continue
-        with os.fdopen(fd, "w") as handle:
-            handle.write(str(os.getpid()))
-        return path
-    raise ConfigError(f"--out: could not take the writer lock {path}")
+                os.link(mine, path)  # atomic: the lock appears with its content, or not
+                return path
+            except FileExistsError:
+                try:
+                    pid = int(path.read_text().strip())
+                except (OSError, ValueError):
+                    pid = 0
+                if pid and _alive(pid):
+                    raise ConfigError(
+                        f"--out: {path.parent} is being written by another sweep client "
+                        f"(process {pid}); wait for it to end or choose another folder"
+                    ) from None
+                path.unlink(missing_ok=True)
+        raise ConfigError(f"--out: could not take the writer lock {path}")
+    finally:
+        mine.unlink(missing_ok=True)
 
 
 def _alive(pid: int) -> bool:
