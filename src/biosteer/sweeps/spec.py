@@ -114,9 +114,10 @@ class Sweep:
         return Run(index, position, self.scenarios[index])
 
     def fingerprint(self) -> str:
-        """A hash of everything that decides the results: every run's scenario and the
-        metric settings. A store made by a sweep with another fingerprint is not resumed."""
-        digest = hashlib.sha256(repr(dataclasses.astuple(self.metrics)).encode())
+        """A hash of everything that decides the results: the store's layout, every run's
+        scenario and the metric settings. A store made by a sweep with another fingerprint is not resumed."""
+        digest = hashlib.sha256(repr((self.dims, self.shape,
+                                      dataclasses.astuple(self.metrics))).encode())
         for sc in self.scenarios:
             digest.update(sc.to_toml().encode())
         return digest.hexdigest()
