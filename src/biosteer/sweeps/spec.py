@@ -115,7 +115,8 @@ class Sweep:
 
     def fingerprint(self) -> str:
         """A hash of everything that decides the results: the store's layout, every run's
-        scenario and the metric settings. A store made by a sweep with another fingerprint is not resumed."""
+        scenario and the metric settings. A store made by a sweep with another fingerprint
+        is not resumed."""
         digest = hashlib.sha256(repr((self.dims, self.shape,
                                       dataclasses.astuple(self.metrics))).encode())
         for sc in self.scenarios:
