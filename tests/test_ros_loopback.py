@@ -6,7 +6,6 @@ echoes the Twist commands while the two run.
 
 from __future__ import annotations
 
-import dataclasses
 import subprocess
 from pathlib import Path
 
@@ -23,20 +22,12 @@ DURATION = 20.0
 
 
 def _in_process(duration: float) -> object:
-    """The same lab run in one process: the kinematic test-bed driven directly by the loop."""
-    from biosteer.geometry.frames import headings_from_frames
-    from biosteer.robots.loop import run_control_loop
-    from biosteer.scenarios.run import build_initial
+    """The lab's scenario on the in-process test-bed (``biosteer.testbed.run``)."""
     from biosteer.scenarios.spec import load_scenario
-    from biosteer.testbed.backend import make_backend
+    from biosteer.testbed.run import run_on_testbed
 
     lab = load_lab(LAB)
-    initial = build_initial(load_scenario(lab.testbed.initial, [f"n_agents={len(lab.robots)}"]))
-    config = dataclasses.replace(lab.testbed.sim_config(), rate_hz=lab.rate)
-    backend = make_backend(config.backend, initial.position, headings_from_frames(initial.frame),
-                           config, seed=lab.testbed.seed, names=lab.names)
-    return run_control_loop(backend, lab.build_law(), lab.controller, rate_hz=lab.rate,
-                            duration=duration)
+    return run_on_testbed(load_scenario(lab.testbed.initial), duration=duration)
 
 
 def _mean_heading(ds: object) -> float:
@@ -83,12 +74,11 @@ def test_experiment_1_over_dds_matches_in_process(tmp_path: Path) -> None:
         assert float(ds["polarization"].values[-1]) > 0.99
         assert np.all(np.isfinite(ds["sent_turn_rate"].values if "sent_turn_rate" in ds
                                   else ds["turn_rate"].values))
-    # The common heading is not a sharp outcome: sonar avoidance among the closely packed start
-    # dominates the transient, and in process alone it spreads over -142..-169 deg across
-    # motion-capture noise seeds and +0..40 ms of actuation latency (measured). Over DDS it must
-    # land in that spread.
+    # Experiment 1's start is spread out (no sonar event): in process its common heading moves
+    # by < 0.2 deg for +20 ms motion-capture latency, +30 ms actuation latency or 3x the pose
+    # noise (measured), so the run over DDS must land on it too.
     gap = np.angle(np.exp(1j * (_mean_heading(over_dds) - _mean_heading(local))))
-    assert abs(gap) < np.radians(30), f"common headings differ by {np.degrees(gap):.1f} deg"
+    assert abs(gap) < np.radians(2), f"common headings differ by {np.degrees(gap):.1f} deg"
     # the log converts to the same results layout
     logged = log_to_dataset(mcap)
     assert logged.sizes["agent"] == 8 and logged.sizes["time"] == over_dds.sizes["time"]

@@ -187,16 +187,18 @@ class TestbedSpec:
     Attributes
     ----------
     initial : scenario (built-in name or TOML path) whose initial state places the robots
-        (its ``n_agents`` is set to the number of robots).
+        (its ``n_agents`` is set to the number of robots; random starts keep the test-bed's
+        ``min_separation``); its own ``[testbed]`` table is the base of ``sim``.
     pose_rate : Hz, motion-capture rate: the simulation steps and poses are published at it
         (it overrides ``sim.rate_hz`` and ``sim.mocap.rate_hz``).
     sonar_rate : Hz, rate of the sonar ring (a whole divisor of ``pose_rate`` is used).
     cmd_timeout : s, a robot whose last cmd_vel is older than this stops (driver watchdog).
-    seed : int, random seed of the simulation's noise and of the injected faults.
+    seed : int, random seed of the simulation's noise and of the injected faults (default:
+        the scenario's seed, as the in-process test-bed uses).
     faults : FaultSpec, faults injected into the published pose stream.
-    sim : the simulated robots, a ``biosteer.testbed`` ``[testbed]`` table: backend
-        ("kinematic" or "mujoco"), actuation_latency, arena, mocap noise / latency / dropouts,
-        sonar noise, predator, ...
+    sim : the simulated robots, a ``biosteer.testbed`` ``[testbed]`` table (backend
+        "kinematic" or "mujoco", actuation_latency, arena, mocap noise / latency / dropouts,
+        sonar noise, predator, ...), laid over the ``initial`` scenario's ``[testbed]`` table.
     """
 
     __test__ = False  # not a pytest test class
@@ -205,7 +207,7 @@ class TestbedSpec:
     pose_rate: float = field(default=100.0, metadata={"unit": FREQUENCY})
     sonar_rate: float = field(default=10.0, metadata={"unit": FREQUENCY})
     cmd_timeout: float = field(default=0.5, metadata={"unit": TIME})
-    seed: int = 0
+    seed: int | None = None
     faults: FaultSpec = field(default_factory=FaultSpec)
     sim: Mapping[str, Any] = field(default_factory=dict)
 
@@ -219,11 +221,17 @@ class TestbedSpec:
         if not isinstance(self.sim, Mapping):
             raise ValueError("sim: expected a table")
 
-    def sim_config(self) -> Any:
-        """The ``TestbedConfig`` of the simulated robots (rates set to ``pose_rate``)."""
+    def sim_config(self, base: Mapping[str, Any] | None = None) -> Any:
+        """The ``TestbedConfig`` of the simulated robots: ``sim`` over ``base`` (a scenario's
+        ``[testbed]`` table; sub-tables merged key by key), rates set to ``pose_rate``."""
         from biosteer.testbed.config import testbed_config
 
-        table = dict(self.sim)
+        table = dict(base or {})
+        for key, value in self.sim.items():
+            if isinstance(value, Mapping) and isinstance(table.get(key), Mapping):
+                table[key] = {**table[key], **value}
+            else:
+                table[key] = value
         table["rate_hz"] = self.pose_rate
         period = 1.0 / self.pose_rate
         # the simulation's own default step (4 ms) need not divide the mocap period
@@ -261,10 +269,25 @@ class Lab:
         return 1.0 / self.rate
 
     def build_law(self) -> Any:
-        """The law (``AgentState -> Controls``) named in ``[law]``."""
+        """The law (``AgentState -> Controls``) named in ``[law]``.
+
+        A law whose parameters depend on the initial state (MMC's ``E_d`` defaults to E at
+        t = 0) resolves them from the first state it is called with: the robots' real start.
+        """
         from biosteer.laws.registry import get_law
 
-        return get_law(self.law_name).factory(self.law_params)
+        spec = get_law(self.law_name)
+        if spec.resolve is None:
+            return spec.factory(self.law_params)
+        resolve, params = spec.resolve, self.law_params
+        built: list[Any] = []
+
+        def law(state: Any) -> Any:
+            if not built:
+                built.append(spec.factory(resolve(params, state)))
+            return built[0](state)
+
+        return law
 
 
 _TOP_KEYS = ("name", "rate", "duration", "dds", "law", "controller", "limits", "arena",

@@ -118,23 +118,22 @@ class TestbedNode:
     __test__ = False  # not a pytest test class
 
     def __init__(self, lab: Lab, clock: Callable[[], float] = time.time) -> None:
-        from biosteer.geometry.frames import headings_from_frames
         from biosteer.runtime import dds
         from biosteer.runtime.messages import Range, Twist
-        from biosteer.scenarios.run import build_initial
         from biosteer.scenarios.spec import load_scenario
         from biosteer.testbed.backend import make_backend
+        from biosteer.testbed.run import start_poses
 
         self.lab = lab
         self.clock = clock
         spec = lab.testbed
         n = len(lab.robots)
         scenario = load_scenario(spec.initial, [f"n_agents={n}"])
-        initial = build_initial(scenario)
-        self.config = spec.sim_config()
-        self.backend = make_backend(self.config.backend, initial.position,
-                                    headings_from_frames(initial.frame), self.config,
-                                    seed=spec.seed, names=lab.names)
+        self.config = spec.sim_config(scenario.testbed)
+        position, heading = start_poses(scenario, self.config)
+        seed = scenario.seed if spec.seed is None else spec.seed
+        self.backend = make_backend(self.config.backend, position, heading, self.config,
+                                    seed=seed, names=lab.names)
         self.period = 1.0 / spec.pose_rate
         self.sonar_every = max(1, round(spec.pose_rate / spec.sonar_rate))
         cfg = lab.dds
@@ -146,7 +145,7 @@ class TestbedNode:
                         for r in lab.robots]
         self._predator_out = (dds.writer(cfg, PREDATOR_TOPIC, _pose_type(), dds.best_effort_qos())
                               if self.config.predator.enabled else None)
-        self.faults = PoseFaults(spec.faults, lab.names, np.random.default_rng(spec.seed + 7))
+        self.faults = PoseFaults(spec.faults, lab.names, np.random.default_rng(seed + 7))
         self._v = np.zeros(n)
         self._w = np.zeros(n)
         self._cmd_time = np.full(n, -np.inf)
