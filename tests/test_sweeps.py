@@ -300,7 +300,7 @@ def test_kept_trajectories_are_written_beside_the_store(tmp_path):
     assert ds["position"].shape == (26, 6, 2)
 
 
-def test_a_store_of_another_sweep_is_not_resumed(tmp_path):
+def test_a_store_is_resumed_only_by_its_own_sweep_and_one_client_at_a_time(tmp_path):
     sweep = load_sweep(small_sweep(tmp_path, duration="1 s", replicates=1))
     run_sweep(sweep, tmp_path / "out", workers=0)
     other = load_sweep(small_sweep(tmp_path, duration="2 s", replicates=1))
@@ -321,10 +321,9 @@ def test_a_store_of_another_sweep_is_not_resumed(tmp_path):
 
 
 def _sweep_process(path: Path, out: Path) -> subprocess.Popen:
-    code = "from biosteer.cli.sweep import sweep_cmd; sweep_cmd()"
+    biosteer = str(Path(sys.executable).with_name("biosteer"))
     return subprocess.Popen(
-        [sys.executable, "-c", code, str(path), "--out", str(out), "--workers", "2",
-         "--no-figures"],
+        [biosteer, "sweep", str(path), "--out", str(out), "--workers", "2", "--no-figures"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
