@@ -63,6 +63,13 @@ def drive(backend, forward, turn, seconds):
     return np.array(positions), np.unwrap(np.array(headings), axis=0), np.array(rates)
 
 
+def tilt(backend):
+    """(m,) rad: how far each chassis leans from upright (roll and pitch together)."""
+    q = backend.data.qpos
+    a = backend.index.qpos
+    return np.arccos(np.clip(1.0 - 2.0 * (q[a + 4] ** 2 + q[a + 5] ** 2), -1.0, 1.0))
+
+
 def test_timestep_that_does_not_divide_the_period_is_refused():
     assert steps_per_period(0.04, 0.002) == 20
     with pytest.raises(ValueError, match="does not divide the control period"):
@@ -198,6 +205,7 @@ def test_robots_do_not_pass_through_walls():
     positions, _, _ = drive(backend, 1.2, 0.0, 4.0)
     # the front of the chassis stops at the east wall (x = 1.5), a few mm of soft contact at most
     assert positions[:, 0, 0].max() + HALF_LENGTH < 1.5 + 0.005
+    assert tilt(backend).max() < math.radians(5.0)  # pushing at full speed, still upright
     assert positions[-1, 0, 0] + HALF_LENGTH > 1.5 - 0.01
     contacts = backend.take_contacts()
     assert contacts and {(c.robot, c.other) for c in contacts} == {(0, WALL)}
@@ -212,6 +220,7 @@ def test_robots_do_not_pass_through_each_other():
     gap = np.linalg.norm(positions[:, 0] - positions[:, 1], axis=1)
     assert gap.min() > 2 * HALF_LENGTH - 0.01
     assert positions[-1, 0, 0] < positions[-1, 1, 0]  # still on their own sides
+    assert tilt(backend).max() < math.radians(5.0)
     pairs = {(c.robot, c.other) for c in backend.take_contacts()}
     assert pairs == {(0, 1)}
 
