@@ -97,3 +97,28 @@ def test_experiment_1_over_dds_matches_in_process(tmp_path: Path) -> None:
     np.testing.assert_allclose(turns, over_dds["sent_turn_rate"].values[:, 0], atol=1e-12)
     # the viewer stream was recorded
     assert rrd.exists() and rrd.stat().st_size > 10_000
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_mmc_over_dds_log_compares_with_the_ideal(tmp_path: Path) -> None:
+    """Dissipative MMC on two robots over DDS; the log, converted, feeds the MMC analysis."""
+    from biosteer.analysis.mmc_ideal import ideal_for
+    from biosteer.analysis.mmc_metrics import comparison_summary
+
+    domain = 112
+    lab = LAB.with_name("mmc-loopback.toml")
+    mcap = tmp_path / "mmc.mcap"
+    args = [str(lab), "--set", f"dds.domain_id={domain}"]
+    with running([BIOSTEER, "testbed", *args, "--duration", "60"], domain,
+                 tmp_path / "testbed.log"), \
+            running([BIOSTEER, "deploy", *args, "--duration", "20", "--log", str(mcap)],
+                    domain, tmp_path / "deploy.log") as dep:
+        assert dep.wait(80) == 0, (tmp_path / "deploy.log").read_text()
+    run = log_to_dataset(mcap)
+    assert "flock_contrast" not in run and run.sizes["agent"] == 2
+    ideal = ideal_for(run, 1.0, speed=0.2)
+    summary = comparison_summary(run, ideal)
+    # the paper: with dissipation the error stays under the robot size (~400 mm)
+    assert summary["max_error_agent_0"] < 0.4 and summary["max_error_agent_1"] < 0.4
+    assert summary["mean_abs_energy_percent_error"] < 5.0

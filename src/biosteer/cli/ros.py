@@ -71,9 +71,12 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: float | None,
             viewer.close(keep_serving=False)
     for line in TimingSummary.of(ds).lines():
         click.echo(line)
-    click.echo(f"final Theta {float(ds['flock_contrast'].values[-1]):.4g}, "
-               f"groups {int(ds['n_groups'].values[-1])}, "
-               f"polarization {float(ds['polarization'].values[-1]):.4f}")
+    final = [f"polarization {float(ds['polarization'].values[-1]):.4f}"]
+    if "flock_contrast" in ds:
+        final.append(f"Theta {float(ds['flock_contrast'].values[-1]):.4g}")
+    if "n_groups" in ds:
+        final.append(f"groups {int(ds['n_groups'].values[-1])}")
+    click.echo("final " + ", ".join(final))
     if out is not None:
         from biosteer.io.netcdf import save_result
 

@@ -133,11 +133,12 @@ class McapLogger:
             pose_stamp=np.asarray(poses.stamp, dtype=float).tolist(),
             pose_valid=np.asarray(poses.valid, dtype=np.uint8).tolist(),
             forward_speed=v.tolist(), turn_rate=w.tolist(),
-            contrast=np.asarray(diag("contrast", np.zeros(n)), dtype=float).tolist(),
-            flock_contrast=float(diag("flock_contrast", 0.0)),
+            # a law without these diagnostics (MMC) logs NaN / -1 / 0: "not computed"
+            contrast=np.asarray(diag("contrast", np.full(n, np.nan)), dtype=float).tolist(),
+            flock_contrast=float(diag("flock_contrast", np.nan)),
             polarization=float(np.linalg.norm(tangent.mean(axis=0))),
-            group=np.asarray(diag("group", np.zeros(n)), dtype=np.int32).tolist(),
-            n_groups=int(diag("n_groups", 1)), k_used=int(diag("k_used", 0)),
+            group=np.asarray(diag("group", np.full(n, -1)), dtype=np.int32).tolist(),
+            n_groups=int(diag("n_groups", 0)), k_used=int(diag("k_used", 0)),
             compute_time=float(compute_time), lateness=float(lateness),
             pose_age=(stamp - np.asarray(poses.stamp, dtype=float)).tolist(),
         )
@@ -196,9 +197,10 @@ def log_to_dataset(path: str | Path) -> xr.Dataset:
     """A log's ticks as the results Dataset (the layout of ``run_control_loop``).
 
     Variables: ``position (time, agent, axis)`` m, ``tangent``, ``normal``, ``speed`` m/s,
-    ``turn_rate`` rad/s, ``curvature`` 1/m, ``polarization``, ``contrast``, ``flock_contrast``,
-    ``group``, ``n_groups``, ``k_used``, ``pose_valid``, ``pose_age`` s, ``compute_time`` s,
-    ``lateness`` s; ``time`` is s since the first logged tick.
+    ``turn_rate`` rad/s, ``curvature`` 1/m, ``polarization``, ``pose_valid``, ``pose_age`` s,
+    ``compute_time`` s, ``lateness`` s and, where the law computed them (TVA), ``contrast``,
+    ``flock_contrast``, ``group``, ``n_groups``, ``k_used``; ``time`` is s since the first
+    logged tick.
     """
     meta, ticks = read_ticks(path)
     if not ticks:
@@ -220,7 +222,7 @@ def log_to_dataset(path: str | Path) -> xr.Dataset:
         curvature = np.where(speed != 0, rate / np.where(speed != 0, speed, 1.0), 0.0)
     t = scalar("t")
     a = ("time", "agent")
-    data = {
+    data: dict[str, tuple[Any, ...]] = {
         "position": (("time", "agent", "axis"), np.stack([col("x"), col("y")], axis=-1),
                      {"units": "m", "long_name": "position r_i, world frame"}),
         "tangent": (("time", "agent", "axis"), tangent, {"units": "1"}),
@@ -241,6 +243,15 @@ def log_to_dataset(path: str | Path) -> xr.Dataset:
         "lateness": (("time",), scalar("lateness"), {"units": "s",
                                                      "long_name": "tick start - deadline"}),
     }
+    # what the law did not compute (see log_tick) is left out, as the loop's Dataset does
+    if np.all(np.isnan(data["flock_contrast"][1])):
+        for name in ("contrast", "flock_contrast"):
+            del data[name]
+    if np.all(data["n_groups"][1] == 0):
+        for name in ("group", "n_groups"):
+            del data[name]
+    if np.all(data["k_used"][1] == 0):
+        del data["k_used"]
     coords = {"time": ("time", t - t[0], {"units": "s"}), "agent": np.arange(len(names)),
               "axis": ["x", "y"]}
     attrs = {"robots": ",".join(names), "source": str(path), "dimension": 2,
