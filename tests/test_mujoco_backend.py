@@ -281,7 +281,7 @@ def test_tva_flock_aligns_through_the_control_loop_and_turns_as_the_wheel_model_
     commanded = np.array([c.turn_rate for c in commands])[:-1]
     assert np.abs(commanded).max() > 0.5  # the run did turn hard
     rms = np.sqrt(np.mean((rate_mj - rate_kin) ** 2))
-    assert rms < 0.03, rms
+    assert rms < 0.015, rms  # measured 0.005 rad/s (largest single period 0.025)
 
 
 def test_predator_is_driven_by_its_script_and_seen_by_the_sonars():
