@@ -42,9 +42,12 @@ def progress_bar(description: str, total: int) -> Iterator[Callable[[int, int], 
     with Progress(*columns, console=console) as bar:
         task = bar.add_task(description, total=total)
         every = max(total // 200, 1)
+        last = [0]
 
         def update(done: int, _total: int) -> None:
-            if done % every == 0 or done == _total:
+            # redraw about 200 times per run, whatever steps the caller's count takes
+            if done - last[0] >= every or done >= _total:
+                last[0] = done
                 bar.update(task, completed=done)
 
         yield update
