@@ -83,28 +83,27 @@ def plot_contrast(ds: xr.Dataset, ax: Any = None, closed_form: Any = None) -> An
     return ax
 
 
+def save_figure(fig: Any, path: Path) -> Path:
+    """Save ``fig`` as a PNG at ``path`` (tight layout, 120 dpi) and close it."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    pyplot().close(fig)
+    return path
+
+
 def save_run_figures(ds: xr.Dataset, out: str | Path) -> list[Path]:
-    """Write ``trajectories.png`` and, for contrast-recording laws, ``contrast.png``."""
+    """Write ``trajectories.png`` (plus ``trajectories_3d.png`` in 3D) and, for laws that
+    record the contrast, ``contrast.png``; returns the paths."""
     plt = pyplot()
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    written = []
     fig, ax = plt.subplots(figsize=(6, 5))
     plot_trajectories(ds, ax)
-    fig.tight_layout()
-    written.append(folder / "trajectories.png")
-    fig.savefig(written[-1], dpi=120)
-    plt.close(fig)
+    written = [save_figure(fig, folder / "trajectories.png")]
     if ds.sizes.get("axis", 2) == 3:
-        fig = plot_trajectories_3d(ds)
-        written.append(folder / "trajectories_3d.png")
-        fig.savefig(written[-1], dpi=120)
-        plt.close(fig)
+        written.append(save_figure(plot_trajectories_3d(ds), folder / "trajectories_3d.png"))
     if "flock_contrast" in ds:
         fig, ax = plt.subplots(figsize=(6, 3.5))
         plot_contrast(ds, ax)
-        fig.tight_layout()
-        written.append(folder / "contrast.png")
-        fig.savefig(written[-1], dpi=120)
-        plt.close(fig)
+        written.append(save_figure(fig, folder / "contrast.png"))
     return written
