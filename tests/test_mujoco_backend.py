@@ -17,6 +17,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from biosteer.config.errors import ConfigError
 from biosteer.laws.base import Controls
 from biosteer.laws.tva import TVAParams, make_tva
 from biosteer.robots.controller import ControllerConfig
@@ -25,7 +26,13 @@ from biosteer.robots.protocol import Command
 from biosteer.scenarios.registry import builtin_names, builtin_text
 from biosteer.scenarios.spec import loads_scenario
 from biosteer.testbed import backend as testbed_backend
-from biosteer.testbed.config import MocapConfig, PredatorConfig, SonarConfig, TestbedConfig
+from biosteer.testbed.config import (
+    MocapConfig,
+    PredatorConfig,
+    SonarConfig,
+    TestbedConfig,
+)
+from biosteer.testbed.config import testbed_config as load_testbed_table
 from biosteer.testbed.contacts import WALL
 from biosteer.testbed.kinematic import KinematicBackend
 from biosteer.testbed.mocap import wrap_angle as wrap
@@ -131,6 +138,34 @@ def test_straight_runs_and_arcs_agree_with_the_kinematic_backend():
     spec, latency = PIONEER_3DX, EXACT.actuation_latency
     ideal = 0.2 * (10.0 - latency - spec.wheel_time_constant) - 0.5 * 0.2**2 / spec.max_accel
     assert mj[0][-1, 0, 0] - position[0, 0] == pytest.approx(ideal, abs=0.01)
+
+
+def test_poses_come_through_the_motion_capture_model():
+    backend = MujocoBackend(np.zeros((1, 2)), np.zeros(1), EXACT, names=["alpha"])
+    assert backend.names == ("alpha",)
+    assert not backend.read_poses().valid[0]  # the first frame is still 10 ms in flight
+    drive(backend, 0.2, 0.0, 4.0)
+    seen, truth = backend.read_poses(), backend.true_poses()
+    assert seen.valid[0] and truth.stamp[0] - seen.stamp[0] == pytest.approx(0.01)
+    # at 0.2 m/s the 10 ms old frame lags the truth by 2 mm
+    lag = truth.position[0, 0] - seen.position[0, 0]
+    assert lag == pytest.approx(0.2 * EXACT.mocap.latency, rel=0.05)
+    noisy = MujocoBackend(np.zeros((1, 2)), np.zeros(1), replace(EXACT, mocap=MocapConfig()))
+    noisy.wait_until(0.04)
+    error = noisy.read_poses().position - noisy.true_poses().position
+    assert 0 < np.abs(error).max() < 0.003
+
+
+def test_closed_backend_refuses_to_step_and_scenario_tables_convert_units():
+    backend = MujocoBackend(np.zeros((1, 2)), np.zeros(1), EXACT)
+    backend.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        backend.wait_until(0.04)
+    config = load_testbed_table({"mujoco": {"timestep": "4 ms", "sonar_height": "150 mm"}})
+    assert config.mujoco.timestep == pytest.approx(0.004)
+    assert config.mujoco.sonar_height == pytest.approx(0.15)
+    with pytest.raises(ConfigError, match=r"testbed\.mujoco\.time_step"):
+        load_testbed_table({"mujoco": {"time_step": 0.004}})
 
 
 def test_wheel_limits_bound_the_commanded_turn_rate():
