@@ -49,8 +49,9 @@ print(json.dumps(lat), flush=True)
 """
 
 
-def tick_compute(ticks: int) -> np.ndarray:
-    """Seconds per tick of control_step + safety layer for 8 robots."""
+def tick_compute(ticks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Wall and CPU seconds per tick of control_step + safety layer for 8 robots (the CPU
+    time leaves out preemption by other processes on a shared machine)."""
     from biosteer.laws.tva import TVAParams, make_tva
     from biosteer.robots.controller import ControllerConfig, control_step
     from biosteer.robots.protocol import Command, PoseBatch
@@ -88,15 +89,17 @@ def tick_compute(ticks: int) -> np.ndarray:
     safe = SafeBackend(robots, 0.04)
     law = make_tva(TVAParams(k=3, mu=1.0))
     config = ControllerConfig()
-    out = np.empty(ticks)
+    wall = np.empty(ticks)
+    cpu = np.empty(ticks)
     for k in range(ticks):
         robots.k = k
-        tic = time.perf_counter()
+        tic, tic_cpu = time.perf_counter(), time.thread_time()
         poses = safe.read_poses()
         command, _ = control_step(law, poses, safe.read_ranges(), config, 0.04 * k)
         safe.send(command)
-        out[k] = time.perf_counter() - tic
-    return out
+        cpu[k] = time.thread_time() - tic_cpu
+        wall[k] = time.perf_counter() - tic
+    return wall, cpu
 
 
 def command_latency(seconds: float, domain: int, n: int = 8) -> np.ndarray:
@@ -146,10 +149,13 @@ def main() -> None:
     parser.add_argument("--domain", type=int, default=150)
     args = parser.parse_args()
     ms = 1e3
-    compute = tick_compute(args.ticks)
-    print(f"tick compute, 8 robots (control_step + safety), {args.ticks} ticks: "
-          f"p50 {np.percentile(compute, 50) * ms:.3f} ms, "
-          f"p99 {np.percentile(compute, 99) * ms:.3f} ms (target p99 < 1 ms)")
+    wall, cpu = tick_compute(args.ticks)
+    load = os.getloadavg()[0]
+    print(f"tick compute, 8 robots (control_step + safety), {args.ticks} ticks, load "
+          f"{load:.1f} on {os.cpu_count()} cores: wall p50 {np.percentile(wall, 50) * ms:.3f} ms, "
+          f"p99 {np.percentile(wall, 99) * ms:.3f} ms; CPU p50 "
+          f"{np.percentile(cpu, 50) * ms:.3f} ms, p99 {np.percentile(cpu, 99) * ms:.3f} ms "
+          f"(target p99 < 1 ms)")
     lat = command_latency(args.seconds, args.domain)
     expected = int(args.seconds * 25) * 8
     print(f"cmd_vel latency over loopback DDS, 8 robots at 25 Hz, {lat.size} of ~{expected} "
