@@ -138,6 +138,17 @@ def test_lab_errors_name_the_key(override: str, message: str) -> None:
     assert message in str(info.value)
 
 
+def test_lab_refuses_shared_topics() -> None:
+    import tomllib
+
+    from biosteer.runtime.lab import lab_from_table
+
+    table = tomllib.loads(LAB.read_text())
+    table["robots"][0]["cmd_vel_topic"] = "/p2/cmd_vel"
+    with pytest.raises(ConfigError, match=r"robots: topics must differ .*'/p2/cmd_vel'"):
+        lab_from_table(table)
+
+
 # --- safety ---------------------------------------------------------------------------------
 
 class FakeRobots:
@@ -215,6 +226,9 @@ def test_nan_outside_arena_and_reordered_poses_are_rejected() -> None:
     assert np.all(np.isfinite(poses.position))
     np.testing.assert_array_equal(poses.position, first.position)
     assert safe.rejected.tolist() == [1, 1, 0]
+    robots.t += 0.04
+    safe.read_poses()
+    assert safe.rejected.tolist() == [1, 1, 0], "a rejected sample is counted once"
 
 
 def test_estop_stops_everyone() -> None:

@@ -108,11 +108,16 @@ class PoseSourceSpec:
     hostname : str, the motion-capture server (not used for ros2).
     timeout : s, a frame not delivered within it counts as a dropout (and the first frame must
         arrive within ``10 * timeout``).
+    stamp : how a ros2 pose's age is judged: "header" (its ``header.stamp``; needs the
+        motion-capture and control computers' clocks synchronised, e.g. chrony or PTP) or
+        "arrival" (when the controller took it off the wire, at the tick: ages then read ~0
+        and the watchdog counts periods without any new sample).
     """
 
     kind: str = field(default="ros2", metadata={"choices": POSE_KINDS})
     hostname: str = ""
     timeout: float = field(default=0.5, metadata={"unit": TIME})
+    stamp: str = field(default="header", metadata={"choices": ("header", "arrival")})
 
     def __post_init__(self) -> None:
         if self.kind in MOCAP_KINDS and not self.hostname:
@@ -308,6 +313,11 @@ def lab_from_table(table: Mapping[str, Any], text: str = "") -> Lab:
     names = [r.name for r in robots]
     if len(set(names)) != len(names):
         raise ConfigError(f"robots: names must be unique, got {names}")
+    topics = [t for r in robots for t in (r.pose, r.cmd_vel, r.sonar)]
+    clash = sorted({t for t in topics if topics.count(t) > 1})
+    if clash:
+        raise ConfigError(f"robots: topics must differ between robots and roles, got {clash} "
+                          "more than once")
     spec, params = load_law(table.get("law"))
     if 2 not in spec.dimensions:
         raise ConfigError(f"law.name: {spec.name!r} has no planar form")

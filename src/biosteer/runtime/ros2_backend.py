@@ -42,10 +42,14 @@ class PoseSource(Protocol):
 class DdsPoseSource:
     """Newest ``PoseStamped`` of each robot's pose topic (by header stamp: a sample older than
     the one held, i.e. reordered, is ignored; a NaN sample is passed on for the safety layer
-    to reject)."""
+    to reject). With ``arrival_stamps`` a pose is stamped when ``latest`` takes it instead
+    (for motion-capture computers whose clock is not synchronised with this one)."""
 
-    def __init__(self, config: DdsConfig, topics: Sequence[str], depth: int = 10) -> None:
+    def __init__(self, config: DdsConfig, topics: Sequence[str], depth: int = 10,
+                 arrival_stamps: bool = False) -> None:
         from biosteer.runtime.messages import PoseStamped
+
+        self._arrival = arrival_stamps
 
         self._readers = [reader(config, t, PoseStamped, best_effort_qos(depth)) for t in topics]
         n = len(topics)
@@ -57,11 +61,12 @@ class DdsPoseSource:
     def latest(self) -> PoseBatch:
         from biosteer.runtime.messages import quaternion_yaw
 
+        arrived = time.time()
         for i, rd in enumerate(self._readers):
             for sample in rd.take(N=64):
                 if not getattr(sample.sample_info, "valid_data", True):
                     continue
-                stamp = sample.header.stamp.to_seconds()
+                stamp = arrived if self._arrival else sample.header.stamp.to_seconds()
                 if stamp < self._stamp[i]:
                     continue
                 p = sample.pose.position
@@ -116,6 +121,9 @@ class Ros2Backend:
             from biosteer.runtime.mocap import MocapPoseSource
 
             poses = MocapPoseSource.connect(lab.pose_source, [r.body for r in lab.robots])
+        elif poses is None:
+            poses = DdsPoseSource(lab.dds, [r.pose for r in lab.robots],
+                                  arrival_stamps=lab.pose_source.stamp == "arrival")
         return cls(lab.robots, lab.dds, n_sonar=len(lab.controller.sonar_angles), poses=poses,
                    estop_topic=lab.estop.topic)
 

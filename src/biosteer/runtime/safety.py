@@ -135,9 +135,11 @@ class SafeBackend:
         self._position = np.zeros((n, 2))
         self._heading = np.zeros(n)
         self._stamp = np.full(n, -np.inf)
+        self._examined = np.full(n, np.nan)  # stamp of the last sample looked at
         self._fresh = np.zeros(n, dtype=bool)
         self.rejected = np.zeros(n, dtype=np.int64)
-        """(n,) int, poses rejected so far (non-finite or outside the arena)."""
+        """(n,) int, pose samples rejected so far (non-finite or outside the arena), each
+        counted once however many ticks it stays the newest."""
         self.last_command = Command(np.zeros(n), np.zeros(n))
         """The command last handed to ``inner`` (after the safety layer)."""
         self._lock = threading.Lock()
@@ -170,9 +172,10 @@ class SafeBackend:
         safe_pos = np.where(finite[:, None], pos, 0.0)
         inside = finite & self.arena.contains(safe_pos)
         present = np.asarray(raw.valid, dtype=bool)
-        newer = stamp > self._stamp
-        self.rejected += (present & newer & ~inside).astype(np.int64)
-        accept = present & inside & newer
+        unseen = present & (np.where(np.isfinite(stamp), stamp, np.inf) != self._examined)
+        self._examined = np.where(unseen, stamp, self._examined)
+        self.rejected += (unseen & ~inside).astype(np.int64)
+        accept = present & inside & (stamp > self._stamp)
         self._position[accept] = pos[accept]
         self._heading[accept] = head[accept]
         self._stamp[accept] = stamp[accept]
