@@ -111,3 +111,19 @@ def test_a_visible_predator_is_counted_as_a_neighbour():
     ds = run_on_testbed(sc, duration=30.0)
     assert ds.sizes["agent"] == 6
     assert (ds["neighbours"].values == 6).any()
+
+
+def test_cli_run_routes_to_the_testbed(tmp_path):
+    from click.testing import CliRunner
+
+    from biosteer.cli import main
+    from biosteer.io.netcdf import load_result
+
+    out = tmp_path / "exp1"
+    result = CliRunner().invoke(main, ["run", "tva-experiment-1", "--backend", "kinematic",
+                                       "--set", "duration=2", "--out", str(out), "--no-figures"])
+    assert result.exit_code == 0, result.output
+    ds = load_result(out / "result.nc")
+    assert ds.attrs["backend"] == "kinematic" and "true_position" in ds
+    bad = CliRunner().invoke(main, ["run", "tva-3d", "--backend", "kinematic"])
+    assert bad.exit_code == 2 and "dimension: the robot test-bed is planar" in bad.output

@@ -60,9 +60,20 @@ def _media(section: Section) -> str:
     return "".join(parts)
 
 
+def table_html(rows: Sequence[Mapping[str, str]]) -> str:
+    """Rows of equal keys as an HTML ``<table>`` (the keys of the first row are the header)."""
+    if not rows:
+        return ""
+    head = "".join(f"<th>{html.escape(k)}</th>" for k in rows[0])
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(v))}</td>" for v in r.values())
+                   + "</tr>" for r in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
 def write_report(path: str | Path, title: str, claims: Sequence[Claim],
                  sections: Sequence[Section], timings: Mapping[str, float],
-                 notes: Sequence[str] = ()) -> Path:
+                 notes: Sequence[str] = (),
+                 tables: Mapping[str, Sequence[Mapping[str, str]]] | None = None) -> Path:
     """Write the page to ``path`` and return it.
 
     Parameters
@@ -73,6 +84,7 @@ def write_report(path: str | Path, title: str, claims: Sequence[Claim],
     sections : figure sections, in order.
     timings : label -> seconds (wall time of each run and of the whole reproduction).
     notes : paragraphs shown under the title (backend, machine, settings).
+    tables : title -> rows, extra tables after the figures.
     """
     held = sum(c.holds for c in claims)
     body = [f"<h1>{html.escape(title)}</h1>"]
@@ -84,6 +96,8 @@ def write_report(path: str | Path, title: str, claims: Sequence[Claim],
         if s.text:
             body.append(f"<p>{html.escape(s.text)}</p>")
         body.append(_media(s))
+    for name, rows in (tables or {}).items():
+        body.append(f"<h2>{html.escape(name)}</h2>{table_html(rows)}")
     body.append("<h2>Timings</h2><table><tr><th>step</th><th>wall time [s]</th></tr>")
     body += [f"<tr><td>{html.escape(k)}</td><td>{v:.2f}</td></tr>" for k, v in timings.items()]
     body.append("</table>")

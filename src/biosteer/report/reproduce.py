@@ -185,12 +185,39 @@ def reproduce(out: str | Path, backend: str = "kinematic", *, quick: bool = Fals
     notes = [f"Backend: {backend}. Runs: {', '.join(ROBOT_RUNS)}"
              + (" (quick: shortened)" if quick else "") + ". Every number below is computed "
              "from these runs; thresholds are stated in biosteer.analysis.claims."]
+    tables = {f"Test-bed tracking ({backend}): commanded vs achieved turning rate "
+              "(achieved = measured heading change over the next tick)": tracking_rows(runs)}
     report = write_report(folder / "report.html", "biosteer: reproducing the paper", claims,
-                          sections, timings, notes)
+                          sections, timings, notes, tables)
     files.append(report)
     files += sorted((folder / "runs").glob("*.nc"))
     say(f"report: {report} ({timings['total']:.1f} s)")
     return Reproduction(report, claims, files, timings)
+
+
+def tracking_rows(runs: dict[str, xr.Dataset]) -> list[dict[str, str]]:
+    """Per run: commanded vs achieved turning rate, poses, sonar, contacts, compute time."""
+    rows = []
+    for name, ds in runs.items():
+        commanded = ds["commanded_turn_rate"].values
+        achieved = ds["achieved_turn_rate"].values
+        ok = np.isfinite(achieved)
+        diff = achieved[ok] - commanded[ok]
+        big = ok & (np.abs(commanded) > 0.2)
+        ratio = float(np.mean(achieved[big] / commanded[big])) if big.any() else float("nan")
+        rows.append({
+            "run": name,
+            "|commanded turn rate| mean [rad/s]": f"{np.abs(commanded).mean():.3f}",
+            "achieved - commanded: mean, RMS [rad/s]":
+                f"{diff.mean():+.3f}, {np.sqrt(np.mean(diff ** 2)):.3f}",
+            "achieved / commanded (|cmd| > 0.2 rad/s)": f"{ratio:.2f}",
+            "fresh poses": f"{100 * ds['pose_valid'].values.mean():.1f} %",
+            "sonar overrides": f"{100 * ds['sonar_triggered'].values.mean():.1f} %",
+            "contacts robot / wall / predator": f"{ds.attrs.get('contacts_robot', 0)} / "
+            f"{ds.attrs.get('contacts_wall', 0)} / {ds.attrs.get('contacts_predator', 0)}",
+            "control step [ms]": f"{1000 * ds['compute_time'].values.mean():.2f}",
+        })
+    return rows
 
 
 def _switch_time(ds: xr.Dataset) -> float:

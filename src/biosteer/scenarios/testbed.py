@@ -27,6 +27,7 @@ arena = ["12 m", "12 m"]
 
 
 def _mmc_on_robots(source: str, name: str, description: str) -> str:
+    """The MMC built-in ``source`` (parameters kept in one place) with a ``[testbed]`` table."""
     from biosteer.scenarios import mmc
 
     table = tomllib.loads(getattr(mmc, source)())
@@ -38,18 +39,21 @@ def _mmc_on_robots(source: str, name: str, description: str) -> str:
 
 @scenario("mmc-pure-robots")
 def mmc_pure_robots() -> str:
+    """Pure MMC (paper Fig. mmc_traj) on two robots."""
     return _mmc_on_robots("mmc_pure", "mmc-pure-robots",
                           "Pure MMC on two Pioneer 3-DX robots (paper Fig. mmc_traj)")
 
 
 @scenario("mmc-dissipative-robots")
 def mmc_dissipative_robots() -> str:
+    """Dissipative MMC (paper Fig. mmc_dis) on two robots."""
     return _mmc_on_robots("mmc_dissipative", "mmc-dissipative-robots",
                           "Dissipative MMC on two Pioneer 3-DX robots (paper Fig. mmc_dis)")
 
 
 @scenario("tva-experiment-1")
 def tva_experiment_1() -> str:
+    """TVA Experiment 1: 8 robots, K = 3, random start in a 3 m box."""
     return """
 name = "tva-experiment-1"
 description = "TVA Experiment 1: 8 robots, K = 3, arbitrary start; flocking in one common heading"
@@ -77,6 +81,7 @@ heading = "random"
 
 @scenario("tva-experiment-2")
 def tva_experiment_2() -> str:
+    """TVA Experiment 2: 8 robots, K = 1, three nearby clusters."""
     return """
 name = "tva-experiment-2"
 description = "TVA Experiment 2: 8 robots, K = 1, three nearby sub-clusters that split apart"
@@ -108,6 +113,7 @@ spread = "40 deg"
 
 @scenario("tva-experiment-3")
 def tva_experiment_3() -> str:
+    """TVA Experiment 3: 6 robots, K 3 -> 1 at 20 s, a predator."""
     return """
 name = "tva-experiment-3"
 description = "TVA Experiment 3: 6 robots, K = 3 -> 1 at 20 s, a predator attacks; two groups"
