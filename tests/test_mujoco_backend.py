@@ -37,7 +37,7 @@ from biosteer.testbed.contacts import WALL
 from biosteer.testbed.kinematic import KinematicBackend
 from biosteer.testbed.mocap import wrap_angle as wrap
 from biosteer.testbed.mujoco_backend import MujocoBackend, steps_per_period
-from biosteer.testbed.mujoco_model import MujocoModelParams, build_mjcf
+from biosteer.testbed.mujoco_model import MujocoModelParams, build_mjcf, chassis_outline
 from biosteer.testbed.pioneer import PIONEER_3DX
 from biosteer.testbed.run import run_on_testbed
 from biosteer.testbed.sonar import sonar_ranges
@@ -113,6 +113,13 @@ def test_model_has_sphere_wheel_contacts_cylinder_visuals_and_a_predator():
     assert model.body("predator").id > 0 and model.geom("wall_north").id > 0
     mass = sum(model.body_mass[model.body_rootid == model.body("r0").id])
     assert mass == pytest.approx(PIONEER_3DX.mass)
+    # the chassis: the 455 x 381 mm footprint with its corners cut at the 260 mm swing radius
+    outline = chassis_outline()
+    reach = np.linalg.norm(outline, axis=1)
+    assert outline.shape == (8, 2) and reach.max() == pytest.approx(PIONEER_3DX.swing_radius)
+    assert np.abs(outline).max(axis=0) == pytest.approx([HALF_LENGTH, HALF_WIDTH])
+    assert model.geom("r0_chassis").type[0] == mujoco.mjtGeom.mjGEOM_MESH
+    assert model.mesh_vertnum[0] == 16
 
 
 def test_straight_runs_and_arcs_agree_with_the_kinematic_backend():
@@ -225,10 +232,11 @@ def test_sonar_sees_robot_chassis_and_not_its_own_wheels():
 def test_sonar_clips_near_echoes_to_the_minimum_range_and_adds_noise():
     # robot 1 beside robot 0, their flanks 6 cm apart: closer than the 0.15 m minimum range
     position = np.array([[0.0, 0.0], [0.0, 2 * HALF_WIDTH + 0.06]])
-    noisy = replace(EXACT, sonar=SonarConfig(noise=0.005))
+    exact = replace(EXACT, arena=(6.0, 6.0))  # walls within the sonars' range
+    noisy = replace(exact, sonar=SonarConfig(noise=0.005))
     ranges = MujocoBackend(position, np.zeros(2), noisy, seed=3).read_ranges()
     assert ranges[0, 0] == PIONEER_3DX.sonar_range[0]
-    clean = MujocoBackend(position, np.zeros(2), EXACT).read_ranges()
+    clean = MujocoBackend(position, np.zeros(2), exact).read_ranges()
     assert clean[0, 0] == PIONEER_3DX.sonar_range[0]
     seen = np.isfinite(clean) & (clean > PIONEER_3DX.sonar_range[0])
     noise = ranges[seen] - clean[seen]

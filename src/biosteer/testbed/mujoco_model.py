@@ -1,15 +1,16 @@
 """MJCF for the physics test-bed: n Pioneer 3-DX robots (and a predator) in a walled arena.
 
-Every robot is built from ``PIONEER_3DX``: a free-floating chassis box, two driven wheels on
+Every robot is built from ``PIONEER_3DX``: a free-floating chassis (a prism on the body's
+footprint, its corners cut at the swing radius: ``chassis_outline``), two driven wheels on
 hinges (a sphere collision geom of the wheel radius, a cylinder for looks only: cylinder
 contacts scrub and resist turning; in this model, turning in place at 0.5 rad/s commanded,
 cylinders achieve 0.18 rad/s and spheres 0.499), a frictionless rear caster and one velocity
 actuator per wheel. The body origin is the axle midpoint: the pose the motion capture reports.
 
 Geom groups and collision bits are chosen so that sonar rays (``mj_multiRay``, group mask
-``SONAR_GROUPS``) see chassis boxes and walls only, never wheels, casters or the floor:
+``SONAR_GROUPS``) see chassis and walls only, never wheels, casters or the floor:
 
-- group 0: chassis boxes and walls (seen by the sonars; collide with each other);
+- group 0: chassis and walls (seen by the sonars; collide with each other);
 - group 2: wheel and caster visuals (no collisions);
 - group 3: wheel and caster collision spheres, and the floor (ground contact only).
 
@@ -39,7 +40,7 @@ if TYPE_CHECKING:
 FloatArray = NDArray[np.float64]
 
 SONAR_GROUPS = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
-"""mj_ray geom-group mask: only group 0 (chassis boxes and walls) reflects a sonar ping."""
+"""mj_ray geom-group mask: only group 0 (chassis and walls) reflects a sonar ping."""
 
 PREDATOR = "predator"
 """MJCF name prefix of the predator robot's bodies."""
@@ -64,8 +65,8 @@ class MujocoModelParams:
     integrator : one of ``INTEGRATORS``; ``implicitfast`` keeps velocity actuators stable.
     wheel_friction : sliding friction coefficient of wheel-floor contacts (rubber on floor).
     body_friction : sliding friction of chassis-chassis and chassis-wall contacts.
-    chassis_height : m, height of the chassis box (P3-DX: 0.237 m overall minus clearance).
-    ground_clearance : m, gap between the floor and the bottom of the chassis box.
+    chassis_height : m, height of the chassis (P3-DX: 0.237 m overall minus clearance).
+    ground_clearance : m, gap between the floor and the bottom of the chassis.
     wheel_mass : kg, each drive wheel; the chassis gets ``spec.mass - 2 wheel_mass``.
     wheel_width : m, width of the wheel visual.
     caster_radius : m, rear caster ball.
@@ -128,6 +129,34 @@ def wheel_gain(spec: PioneerSpec = PIONEER_3DX) -> float:
     return inertia / spec.wheel_time_constant
 
 
+def chassis_outline(spec: PioneerSpec = PIONEER_3DX) -> FloatArray:
+    """Footprint of the chassis: the ``body_length`` x ``body_width`` rectangle with its
+    corners cut by the swing circle, so that no point lies farther than ``swing_radius`` from
+    the axle midpoint (as on the P3-DX, whose nose and tail are rounded).
+
+    Returns
+    -------
+    (k, 2) float, m, counter-clockwise vertices in the robot frame (x forward, y left); 8 for
+    the P3-DX, 4 when the rectangle already fits in the circle.
+
+    >>> np.round(chassis_outline()[:2], 4)
+    array([[0.2275, 0.1259],
+           [0.1769, 0.1905]])
+    """
+    a, b, radius = 0.5 * spec.body_length, 0.5 * spec.body_width, spec.swing_radius
+    if a * a + b * b <= radius * radius:
+        corner = [(a, b)]
+    else:
+        if not (a < radius and b < radius):
+            raise ValueError(
+                f"swing_radius: {radius} m must exceed half the body length and width ({a}, {b} m)"
+            )
+        corner = [(a, math.sqrt(radius**2 - a * a)), (math.sqrt(radius**2 - b * b), b)]
+    quadrant = np.array(corner)
+    rows = [quadrant, quadrant[::-1] * [-1, 1], quadrant * [-1, -1], quadrant[::-1] * [1, -1]]
+    return np.concatenate(rows)
+
+
 def _robot_xml(
     prefix: str,
     position: FloatArray,
@@ -176,15 +205,21 @@ def _robot_xml(
         f'<freejoint name="{prefix}"/>'
         f'<inertial pos="{com_x:.6g} 0 {box_z:.6g}" mass="{chassis_mass:.6g}" '
         f'diaginertia="{inertia[0]:.6g} {inertia[1]:.6g} {inertia[2]:.6g}"/>'
-        f'<geom name="{prefix}_chassis" type="box" group="0" {_SOLID} '
-        f'size="{0.5 * spec.body_length:.6g} {0.5 * spec.body_width:.6g} '
-        f'{0.5 * p.chassis_height:.6g}" pos="0 0 {box_z:.6g}" '
+        f'<geom name="{prefix}_chassis" type="mesh" mesh="chassis" group="0" {_SOLID} '
+        f'pos="0 0 {box_z:.6g}" '
         f'friction="{p.body_friction:.6g} 0.005 0.0001" rgba="{rgba}"/>'
         f'<geom name="{prefix}_caster" type="sphere" size="{p.caster_radius:.6g}" '
         f'pos="{-p.caster_offset:.6g} 0 {caster_z:.6g}" group="3" {_ROLLING} condim="1" '
         f'mass="0"/>' + "".join(wheels) + "</body>"
     )
     return body, "".join(actuators)
+
+
+def _prism(spec: PioneerSpec, p: MujocoModelParams) -> str:
+    """Vertices of the chassis mesh: ``chassis_outline`` extruded over ``chassis_height``."""
+    outline = chassis_outline(spec)
+    half = 0.5 * p.chassis_height
+    return " ".join(f"{x:.6g} {y:.6g} {z:.6g}" for z in (-half, half) for x, y in outline)
 
 
 def _walls_xml(bounds: tuple[float, float, float, float], p: MujocoModelParams) -> str:
@@ -257,6 +292,7 @@ def build_mjcf(
         '<compiler angle="radian" autolimits="true"/>'
         f'<option timestep="{p.timestep:.9g}" integrator="{p.integrator}" cone="elliptic"/>'
         '<visual><global offwidth="1280" offheight="960"/></visual>'
+        f'<asset><mesh name="chassis" vertex="{_prism(spec, p)}"/></asset>'
         "<worldbody>"
         '<light pos="0 0 6" dir="0 0 -1" directional="true"/>'
         f'<geom name="floor" type="plane" size="{size:.6g} {size:.6g} 0.1" '
@@ -287,10 +323,10 @@ class ModelIndex:
     qpos : (m,) int, address of each free joint in ``qpos`` (x, y, z, qw, qx, qy, qz).
     qvel : (m,) int, address of each free joint in ``qvel`` (linear world, angular local).
     actuator : (m, 2) int, (left, right) wheel actuator ids.
-    chassis_geom : (m,) int, chassis box geom ids.
+    chassis_geom : (m,) int, chassis geom ids.
     wall_geom : (4,) int, wall geom ids.
     owner : (ngeom,) int, for each geom the robot index that owns it, -1 for walls and floor.
-    solid : (ngeom,) bool, chassis boxes and walls: the geoms whose contacts are reported.
+    solid : (ngeom,) bool, chassis and walls: the geoms whose contacts are reported.
     n_robots : int, number of law-controlled robots (the predator, if any, is index n_robots).
     """
 
@@ -365,7 +401,7 @@ def cast_sonars(
     The rays start at the robot's centre at sonar height (a sonar sits on the same ray,
     ``spec.sonar_offset`` further out) and skip the robot's own chassis body; wheels and
     casters are in groups the mask ``SONAR_GROUPS`` leaves out, so no robot sees its own
-    wheels and the flock's chassis boxes hide theirs.
+    wheels and the flock's chassis hide theirs.
 
     Parameters
     ----------
