@@ -10,7 +10,7 @@ kinematic backend, each moving wheel's set-point carries a random error (``wheel
 redrawn every control period) for the floor irregularities a flat MuJoCo floor lacks.
 
 Poses go through the shared motion-capture model (noise, latency, dropouts); sonars are cast
-with ``mj_multiRay`` at the control rate (``mujoco_model.cast_sonars``); chassis contacts with
+with ``mj_multiRay`` at the control rate (``cast_sonars``); chassis contacts with
 chassis and walls are collected at every physics step. MuJoCo is imported when a backend is
 built, never at package import.
 """
@@ -31,9 +31,10 @@ from biosteer.testbed.contacts import Contact
 from biosteer.testbed.kinematic import wheel_setpoints
 from biosteer.testbed.mocap import MotionCapture
 from biosteer.testbed.mujoco_model import (
+    SONAR_GROUPS,
     ModelIndex,
+    MujocoModelParams,
     build_mjcf,
-    cast_sonars,
     compile_model,
     index_model,
 )
@@ -60,6 +61,59 @@ def steps_per_period(period: float, timestep: float) -> int:
             f"{period / max(1, math.ceil(ratio)):.6g} s"
         )
     return int(whole)
+
+
+def cast_sonars(
+    model: Any,
+    data: Any,
+    index: ModelIndex,
+    position: FloatArray,
+    heading: FloatArray,
+    *,
+    spec: PioneerSpec = PIONEER_3DX,
+    params: MujocoModelParams | None = None,
+    max_range: float | None = None,
+) -> FloatArray:
+    """Distances from every robot's sonar ring to the first chassis or wall, ``mj_multiRay``.
+
+    The rays start at the robot's centre at sonar height (a sonar sits on the same ray,
+    ``spec.sonar_offset`` further out) and skip the robot's own chassis body; wheels and
+    casters are in groups the mask ``SONAR_GROUPS`` leaves out, so no robot sees its own
+    wheels and the flock's chassis hide theirs.
+
+    Parameters
+    ----------
+    model, data : the compiled model and its current state.
+    index : ``index_model`` of the model.
+    position : (m, 2) float, m, centres of the bodies in ``index`` (current ground truth).
+    heading : (m,) float, rad.
+    spec : sonar angles, ring offset and range.
+    params : sonar height (``MujocoModelParams()`` by default).
+    max_range : m, farther echoes are ``inf`` (default ``spec.sonar_range[1]``).
+
+    Returns
+    -------
+    (m, n_sonar) float, m, from the sonar ring, in the order of ``spec.sonar_angles``; ``inf``
+    where nothing is hit within ``max_range`` (no minimum clipping here).
+    """
+    import mujoco
+
+    p = MujocoModelParams() if params is None else params
+    far = spec.sonar_range[1] if max_range is None else float(max_range)
+    angles = np.radians(np.asarray(spec.sonar_angles, dtype=float))
+    n_sonar = angles.shape[0]
+    geom = np.zeros(n_sonar, dtype=np.int32)
+    dist = np.zeros(n_sonar)
+    out = np.full((index.body.shape[0], n_sonar), np.inf)
+    for i, body in enumerate(index.body):
+        a = heading[i] + angles
+        vec = np.stack([np.cos(a), np.sin(a), np.zeros(n_sonar)], axis=-1).ravel()
+        pnt = np.array([position[i, 0], position[i, 1], p.sonar_height])
+        mujoco.mj_multiRay(model, data, pnt, vec, SONAR_GROUPS, 1, int(body), geom, dist, None,
+                           n_sonar, far + spec.sonar_offset)  # fmt: skip
+        reading = dist - spec.sonar_offset
+        out[i] = np.where((geom >= 0) & (reading <= far), reading, np.inf)
+    return out
 
 
 def chassis_contacts(data: Any, index: ModelIndex) -> list[tuple[int, int]]:
