@@ -65,7 +65,7 @@ def test_reproduce_end_to_end_through_the_cli(tmp_path):
     result = CliRunner().invoke(main, ["reproduce", "--quick", "--out", str(out)])
     assert result.exit_code == 0, result.output
     page = (out / "report.html").read_text()
-    assert re.search(r"Claims: \d+ of 13 hold", page)
+    assert re.search(r"Claims: \d+ of 14 hold", page)
     for figure in ("fig_mmc_pure.png", "fig_mmc_dissipative.png", "fig_tva.png",
                    "fig_two_agent.png"):
         assert (out / "figures" / figure).stat().st_size > 10_000
@@ -83,7 +83,7 @@ def test_reproduce_end_to_end_through_the_cli(tmp_path):
 @pytest.mark.slow
 def test_reproduce_runs_on_mujoco(tmp_path):
     result = reproduce(tmp_path, "mujoco", quick=True, animations=False)
-    assert len(result.claims) == 13
+    assert len(result.claims) == 14
     assert result.report.exists()
     assert load_result(tmp_path / "runs" / "tva-experiment-3.nc").attrs["backend"] == "mujoco"
     assert "| claim |" in claims_markdown(result.claims)

@@ -193,7 +193,7 @@ def _tva3_claims(exp3: xr.Dataset, switch_time: float) -> list[Claim]:
 
 
 def theory_claims(two_agent: xr.Dataset, closed_form: np.ndarray,
-                  restricted: xr.Dataset | None = None) -> list[Claim]:
+                  restricted: Sequence[xr.Dataset] = ()) -> list[Claim]:
     """Claims of the two-agent analysis (simulations against closed forms).
 
     Parameters
@@ -201,7 +201,7 @@ def theory_claims(two_agent: xr.Dataset, closed_form: np.ndarray,
     two_agent : a two-agent TVA simulation.
     closed_form : (time,) the closed form of ``Theta_1(t) = 1 - cos(phi(t))`` (each agent's
         contrast; the flock's sum is twice it) at the recorded times.
-    restricted : optional two-agent run on the TVA manifold with unequal speeds.
+    restricted : two-agent runs on the TVA manifold (phi = 0) with unequal speeds.
     """
     theta = two_agent["contrast"].values[:, 0]  # Theta_1 = 1 - cos(phi), as the closed form
     error = float(np.abs(theta - closed_form).max())
@@ -209,16 +209,24 @@ def theory_claims(two_agent: xr.Dataset, closed_form: np.ndarray,
                  "two agents: Theta(t) = 2 exp(-4 mu t) / (C + exp(-4 mu t))",
                  "max |simulated - closed form| < 1e-2 (first order in dt)",
                  f"{error:.2g}", error < 1e-2)]
-    if restricted is not None:
+    if restricted:
         from biosteer.analysis.tva import dataset_shape
 
-        shape = dataset_shape(restricted)
-        invariant = shape["rho"] * np.sin(shape["psi"])
-        drift = float(np.ptp(invariant) / max(abs(float(invariant[0])), 1e-12))
-        out.append(Claim("tva-restricted-invariant", "section 4 (phase portrait)",
+        drift, kept = 0.0, True
+        for run in restricted:
+            shape = dataset_shape(run)
+            invariant = shape["rho"] * np.sin(shape["psi"])
+            drift = max(drift, float(np.ptp(invariant) / max(abs(float(invariant[0])), 1e-12)))
+            side = np.sign(shape["psi"])
+            kept = kept and bool(np.all(side == side[0]))
+        out.append(Claim("tva-restricted-invariant", "section 4, eq. phase_plane_SLOPE",
                          "on the TVA manifold with nu_1 != nu_2, rho sin(psi) is conserved",
-                         "relative spread of rho sin(psi) < 1e-6",
-                         f"{drift:.2g}", drift < 1e-6))
+                         "largest relative spread of rho sin(psi) over the runs < 1e-6",
+                         f"{drift:.2g} ({len(restricted)} runs)", drift < 1e-6))
+        out.append(Claim("tva-restricted-invariant-region", "section 4, Fig. Scalar_Shapes_PP",
+                         "{rho > 0, 0 < psi < pi} and {rho > 0, -pi < psi < 0} are positively "
+                         "invariant", "psi keeps its sign along every run",
+                         "kept" if kept else "changed sign", kept))
     return out
 
 

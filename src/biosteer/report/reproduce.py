@@ -84,7 +84,7 @@ def theory_runs() -> tuple[xr.Dataset, np.ndarray, list[xr.Dataset]]:
         vartheta = np.pi - psi0
         position = np.array([[0.0, 0.0], [rho0 * np.cos(vartheta), rho0 * np.sin(vartheta)]])
         state = AgentState(position, frames_from_headings(np.zeros(2)), speeds)
-        manifold.append(simulate(law, state, dt=0.04, steps=500))
+        manifold.append(simulate(law, state, dt=0.1, steps=600))
     return two, closed, manifold
 
 
@@ -132,7 +132,7 @@ def _figures(runs: dict[str, xr.Dataset], ideals: dict[str, xr.Dataset], two: xr
     plt.close(fig)
     sections.append(Section("Two agents: closed form and restricted dynamics", [(
         "figures/fig_two_agent.png", "left: simulated vs closed-form Theta(t); right: the "
-        "restricted dynamics on the TVA manifold (phi = 0) in (psi, rho), simulated runs on top")]))
+        "restricted dynamics on the TVA manifold (phi = 0) in (rho, psi), simulated runs on top")]))
     return sections
 
 
@@ -165,7 +165,7 @@ def reproduce(out: str | Path, backend: str = "kinematic", *, quick: bool = Fals
                     (runs[ROBOT_RUNS[1]], ideals[ROBOT_RUNS[1]])),
         *tva_claims(runs["tva-experiment-1"], runs["tva-experiment-2"],
                     runs["tva-experiment-3"], switch_time=_switch_time(runs["tva-experiment-3"])),
-        *theory_claims(two, closed, manifold[0]),
+        *theory_claims(two, closed, manifold),
     ]
     tick = time.perf_counter()
     sections = _figures(runs, ideals, two, closed, manifold, folder)

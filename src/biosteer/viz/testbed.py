@@ -5,7 +5,7 @@
   predator's path is not drawn, as in the paper, unless asked for.
 - ``plot_contrast_events``: Theta(t) with the K switches and the first perturbation marked.
 - ``plot_phase_portrait``: the restricted two-agent dynamics on the TVA manifold in
-  (psi, rho), with simulated trajectories over the flow.
+  (rho, psi), with simulated trajectories over the flow.
 - ``plot_theta_closed_form``: simulated against closed-form Theta(t) of two agents.
 """
 
@@ -90,7 +90,8 @@ def plot_contrast_events(ds: xr.Dataset, ax: Any = None) -> Any:
 
 def plot_phase_portrait(runs: Sequence[xr.Dataset], ax: Any = None) -> Any:
     """The restricted dynamics ``rho' = dnu cos psi``, ``psi' = -dnu sin psi / rho`` in
-    (psi rad, rho m) for the speeds of ``runs[0]``, with every run's (psi, rho) on top."""
+    (rho m, psi rad), as the paper's Fig. Scalar_Shapes_PP, for the speeds of ``runs[0]``,
+    with every run's (rho, psi) on top."""
     from biosteer.analysis.tva import dataset_shape, restricted_flow
 
     plt = pyplot()
@@ -99,16 +100,17 @@ def plot_phase_portrait(runs: Sequence[xr.Dataset], ax: Any = None) -> Any:
     nu1, nu2 = (float(v) for v in runs[0]["speed"].values[0])
     shapes = [dataset_shape(r) for r in runs]
     rho_max = max(float(s["rho"].max()) for s in shapes) * 1.1
-    psi, rho = np.meshgrid(np.linspace(-np.pi, np.pi, 41), np.linspace(0.05, rho_max, 31))
+    rho, psi = np.meshgrid(np.linspace(0.05, rho_max, 31), np.linspace(-np.pi, np.pi, 41))
     d_rho, d_psi = restricted_flow(rho, psi, nu1, nu2)
-    ax.streamplot(psi, rho, d_psi, d_rho, color="0.75", density=1.0, linewidth=0.7)
+    ax.streamplot(rho, psi, d_rho, d_psi, color="0.75", density=1.0, linewidth=0.7)
     for s, colour in zip(shapes, agent_colours(len(shapes)), strict=True):
-        ax.plot(s["psi"], s["rho"], "-", color=colour, lw=1.6)
-        ax.plot(s["psi"][0], s["rho"][0], "o", color=colour, ms=4)
-    ax.set_xlim(-np.pi, np.pi)
-    ax.set_ylim(0, rho_max)
-    ax.set_xlabel(r"$\psi$ [rad]")
-    ax.set_ylabel(r"$\rho$ [m]")
+        ax.plot(s["rho"], s["psi"], "-", color=colour, lw=1.6)
+        ax.plot(s["rho"][0], s["psi"][0], "o", color=colour, ms=4)
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    ax.set_xlim(0, rho_max)
+    ax.set_ylim(-np.pi, np.pi)
+    ax.set_xlabel(r"$\rho$ [m]")
+    ax.set_ylabel(r"$\psi$ [rad]")
     ax.set_title(rf"restricted TVA dynamics, $\nu_1$ = {1000 * nu1:.0f}, "
                  rf"$\nu_2$ = {1000 * nu2:.0f} mm/s")
     return ax
