@@ -193,3 +193,47 @@ def test_wheel_noise_perturbs_a_straight_run_by_about_its_size():
     # heading random walk: per period std 0.04 * sqrt(2) * 0.005 / 0.33, over 250 periods
     expected = 0.04 * math.sqrt(2) * 0.005 / PIONEER_3DX.axle_track * math.sqrt(250)
     assert 0.3 * expected < spread < 3 * expected
+
+
+def test_scripted_predator_heads_for_the_flock_waits_and_passes():
+    from biosteer.testbed.predator import PredatorDriver
+
+    cfg = PredatorConfig(enabled=True, mode="pursue", speed=0.1, start_time=5.0,
+                         pass_radius=0.3, standoff=0.56)
+    driver = PredatorDriver(cfg)
+    flock = np.array([[2.0, 1.0], [2.0, -1.0]])
+    assert driver.command(1.0, np.zeros(2), 0.0, flock) == (0.0, 0.0)   # before start_time
+    v, w = driver.command(6.0, np.zeros(2), np.pi / 2, flock)            # centre is at -90 deg
+    assert v == 0.1 and w < 0
+    # a robot 0.5 m dead ahead: the pilot waits instead of ramming it
+    assert driver.command(6.0, np.zeros(2), 0.0, np.array([[0.5, 0.0], [3.0, 0.0]])) == (0, 0)
+    # within pass_radius of the centre: straight on from then on
+    assert driver.command(7.0, np.array([2.0, 0.1]), 0.0, flock) == (0.1, 0.0)
+    assert driver.command(8.0, np.array([5.0, 3.0]), 0.0, flock) == (0.1, 0.0)
+
+
+class TypedKeys:
+    """Key presses a person would type, one string per control period."""
+
+    def __init__(self, presses):
+        self.presses = list(presses)
+
+    def poll(self):
+        return self.presses.pop(0) if self.presses else ""
+
+
+def test_keyboard_predator_follows_the_keys():
+    from biosteer.testbed.predator import TURN_RATE_MAX, PredatorDriver
+
+    cfg = PredatorConfig(enabled=True, mode="keyboard", speed=0.2)
+    driver = PredatorDriver(cfg, keyboard=TypedKeys(["ww", "", "a", "ddd", "wwwwwwww", " "]))
+    seen = [driver.command(0.0, np.zeros(2), 0.0, np.zeros((1, 2))) for _ in range(6)]
+    assert seen[0] == pytest.approx((0.2, 0.0))   # two presses of 0.1 m/s
+    assert seen[1] == seen[0]                     # nothing typed: keep going
+    assert seen[2][1] == pytest.approx(math.radians(10))
+    assert seen[3][1] == pytest.approx(-math.radians(20))
+    assert seen[4][0] == pytest.approx(0.2)       # capped at the configured speed
+    assert seen[5] == (0.0, 0.0)
+    assert math.radians(20) < TURN_RATE_MAX
+    with pytest.raises(RuntimeError, match="keyboard"):
+        PredatorDriver(cfg)  # pytest's stdin is not a terminal
