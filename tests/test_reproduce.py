@@ -87,3 +87,18 @@ def test_reproduce_runs_on_mujoco(tmp_path):
     assert result.report.exists()
     assert load_result(tmp_path / "runs" / "tva-experiment-3.nc").attrs["backend"] == "mujoco"
     assert "| claim |" in claims_markdown(result.claims)
+
+
+def test_report_page_escapes_text_and_links_media(tmp_path):
+    from biosteer.analysis.claims import Claim
+    from biosteer.report.html import Section, write_report
+
+    claims = [Claim("k", "Fig. 1", "Theta < 1 & K -> 1", "x < 2", "1 <b>", True),
+              Claim("j", "Fig. 2", "fails", "y", "3", False)]
+    page = write_report(tmp_path / "r.html", "t", claims,
+                        [Section("s", [("figures/a.png", "cap")], videos=[("v.mp4", "vid")])],
+                        {"total": 1.5}, tables={"extra": [{"a": "1", "b": "<2>"}]}).read_text()
+    assert "Theta &lt; 1 &amp; K -&gt; 1" in page and "1 &lt;b&gt;" in page
+    assert "Claims: 1 of 2 hold" in page
+    assert "<img src='figures/a.png'" in page and "<video src='v.mp4'" in page
+    assert "<td>&lt;2&gt;</td>" in page and "<td>1.50</td>" in page
