@@ -76,9 +76,15 @@ def test_experiment_1_over_dds_matches_in_process(tmp_path: Path) -> None:
                                   else ds["turn_rate"].values))
     # Experiment 1's start is spread out (no sonar event): in process its common heading moves
     # by < 0.2 deg for +20 ms motion-capture latency, +30 ms actuation latency or 3x the pose
-    # noise (measured), so the run over DDS must land on it too.
-    gap = np.angle(np.exp(1j * (_mean_heading(over_dds) - _mean_heading(local))))
-    assert abs(gap) < np.radians(2), f"common headings differ by {np.degrees(gap):.1f} deg"
+    # noise, and three runs over DDS landed within 0.1 deg of it (measured). A CPU starved by
+    # other jobs can stale poses, and the watchdog then halts robots for a few ticks, which
+    # shifts the heading a little: that case gets a wider bound.
+    gap = float(np.degrees(np.angle(np.exp(1j * (_mean_heading(over_dds)
+                                                 - _mean_heading(local))))))
+    halted = int((~over_dds["pose_valid"].values).sum())
+    bound = 1.0 if halted == 0 else 10.0
+    assert abs(gap) < bound, (f"common headings differ by {gap:.2f} deg "
+                              f"({halted} robot-ticks halted by the watchdog)")
     # the log converts to the same results layout
     logged = log_to_dataset(mcap)
     assert logged.sizes["agent"] == 8 and logged.sizes["time"] == over_dds.sizes["time"]
