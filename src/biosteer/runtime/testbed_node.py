@@ -192,9 +192,10 @@ class TestbedNode:
 
     def _publish_sonar(self, t_wall: float) -> None:
         from biosteer.runtime.messages import ULTRASOUND, Header, Range, Time
+        from biosteer.testbed.pioneer import PIONEER_3DX
 
         ranges = np.asarray(self.backend.read_ranges(), dtype=float)
-        lo, hi = 0.15, 5.0
+        lo, hi = PIONEER_3DX.sonar_range[0], float(self.config.sonar.max_range)
         stamp = Time.from_seconds(t_wall)
         for i, (robot, wr) in enumerate(zip(self.lab.robots, self._sonar_out, strict=True)):
             for k in range(ranges.shape[1]):
