@@ -154,3 +154,22 @@ def test_estop_topic_stops_every_robot_until_released(tmp_path: Path) -> None:
     assert np.all(moving[: stops[0]])
     assert np.mean(v[stops[-1] + 3:] > 0) > 0.9
     assert stops[-1] - stops[0] + 1 <= all_stopped.sum() + 3, "one stretch of e-stop"
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_sonar_ranges_over_dds_trigger_the_avoidance_turn(tmp_path: Path) -> None:
+    """Closely packed start (tva-flocking): the test-bed's Range messages reach the controller,
+    which turns away at omega_sat = 50 deg/s."""
+    domain = 125
+    mcap = tmp_path / "sonar.mcap"
+    with running([BIOSTEER, "testbed", *lab_args(domain, 'testbed.initial="tva-flocking"'),
+                  "--duration", "40"], domain, tmp_path / "testbed.log"), \
+            running([BIOSTEER, "deploy", *lab_args(domain), "--duration", "6", "--log",
+                     str(mcap)], domain, tmp_path / "deploy.log") as dep:
+        assert dep.wait(60) == 0, (tmp_path / "deploy.log").read_text()
+    ds = log_to_dataset(mcap)
+    triggered = ds["sonar_triggered"].values
+    assert triggered.sum() >= 10
+    turning = ds["turn_rate"].values[triggered & ds["pose_valid"].values]
+    np.testing.assert_allclose(np.abs(turning), np.radians(50.0), rtol=1e-12)

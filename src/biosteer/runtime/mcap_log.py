@@ -141,6 +141,8 @@ class McapLogger:
             n_groups=int(diag("n_groups", 0)), k_used=int(diag("k_used", 0)),
             compute_time=float(compute_time), lateness=float(lateness),
             pose_age=(stamp - np.asarray(poses.stamp, dtype=float)).tolist(),
+            sonar_triggered=np.asarray(diag("sonar_triggered", np.zeros(n)),
+                                       dtype=np.uint8).tolist(),
         )
         self._write(TICK_TOPIC, tick.serialize(), stamp)
         self._sequence += 1
@@ -198,6 +200,7 @@ def log_to_dataset(path: str | Path) -> xr.Dataset:
 
     Variables: ``position (time, agent, axis)`` m, ``tangent``, ``normal``, ``speed`` m/s,
     ``turn_rate`` rad/s, ``curvature`` 1/m, ``polarization``, ``pose_valid``, ``pose_age`` s,
+    ``sonar_triggered``,
     ``compute_time`` s, ``lateness`` s and, where the law computed them (TVA), ``contrast``,
     ``flock_contrast``, ``group``, ``n_groups``, ``k_used``; ``time`` is s since the first
     logged tick.
@@ -239,6 +242,8 @@ def log_to_dataset(path: str | Path) -> xr.Dataset:
         "k_used": (("time",), scalar("k_used", np.int64), {}),
         "pose_valid": (a, col("pose_valid", np.uint8).astype(bool), {}),
         "pose_age": (a, col("pose_age"), {"units": "s"}),
+        "sonar_triggered": (a, col("sonar_triggered", np.uint8).astype(bool),
+                            {"long_name": "sonar avoidance overrode the law"}),
         "compute_time": (("time",), scalar("compute_time"), {"units": "s"}),
         "lateness": (("time",), scalar("lateness"), {"units": "s",
                                                      "long_name": "tick start - deadline"}),

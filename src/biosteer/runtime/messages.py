@@ -167,6 +167,7 @@ class Tick(IdlStruct, typename="biosteer_msgs::msg::dds_::Tick_"):
     group : (n,) group labels; n_groups, k_used : ints.
     compute_time : s, the law's compute time; lateness : s, tick start minus its deadline
         (the jitter); pose_age : (n,) s, tick start minus each pose's capture time.
+    sonar_triggered : (n,) 0/1, sonar avoidance overrode the law.
     """
 
     stamp: Time = field(default_factory=Time)
@@ -187,6 +188,7 @@ class Tick(IdlStruct, typename="biosteer_msgs::msg::dds_::Tick_"):
     compute_time: float64 = 0.0
     lateness: float64 = 0.0
     pose_age: sequence[float64] = field(default_factory=list)
+    sonar_triggered: sequence[uint8] = field(default_factory=list)
 
 
 def yaw_quaternion(heading: float) -> "Quaternion":
@@ -233,7 +235,8 @@ def _definitions() -> dict[str, str]:
             "float64[] heading\nfloat64[] pose_stamp\nuint8[] pose_valid\n"
             "float64[] forward_speed\nfloat64[] turn_rate\nfloat64[] contrast\n"
             "float64 flock_contrast\nfloat64 polarization\nint32[] group\nint32 n_groups\n"
-            "int32 k_used\nfloat64 compute_time\nfloat64 lateness\nfloat64[] pose_age\n",
+            "int32 k_used\nfloat64 compute_time\nfloat64 lateness\nfloat64[] pose_age\n"
+            "uint8[] sonar_triggered\n",
             ("builtin_interfaces/Time", time)),
     }
 
