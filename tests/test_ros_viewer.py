@@ -108,3 +108,16 @@ def test_served_viewer_shows_streamed_agents_in_headless_chromium(tmp_path: Path
         stop(browser)
         viewer.close()
     assert rrd.exists() and rrd.stat().st_size > 1000
+
+
+def test_run_command_records_the_viewer_stream(tmp_path: Path) -> None:
+    """``biosteer run --rrd``: the simulated run replayed into a Rerun recording."""
+    from click.testing import CliRunner
+
+    from biosteer.cli import main
+
+    rrd = tmp_path / "flock.rrd"
+    result = CliRunner().invoke(main, ["run", "tva-flocking", "--set", "duration=2",
+                                       "--no-figures", "--out", str(tmp_path), "--rrd", str(rrd)])
+    assert result.exit_code == 0, result.output
+    assert rrd.exists() and rrd.stat().st_size > 10_000
