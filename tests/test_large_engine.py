@@ -42,7 +42,7 @@ def test_agrees_with_simulate(d: int, k: int) -> None:
     initial = flock(40, d, seed=d + 10 * k)
     params = TVAParams(k=k, mu=1.0)
     ref = simulate(make_tva(params), initial, dt=0.04, steps=150, record_every=10)
-    out = run_large_tva(initial, params, dt=0.04, steps=150, record_every=10, resort_every=7)
+    out = run_large_tva(initial, params, dt=0.04, steps=150, record_every=10)
     assert_agree(ref, out)
     np.testing.assert_allclose(out["flock_contrast_per_step"].values[::10],
                                ref["flock_contrast"].values, atol=1e-12)

@@ -30,7 +30,7 @@ import numba as nb  # noqa: E402  (the cache folder must be set before numba is 
 PRUNE_SLACK = 1e-12
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def bin_agents(position, origin, inv_h, dims, cell_start, cell_items):
     """Counting sort of the agents into cells; returns ``sum_c count_c^2`` (occupancy seen).
 
@@ -64,7 +64,22 @@ def bin_agents(position, origin, inv_h, dims, cell_start, cell_items):
     return seen
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
+def before(d2a, ida, d2b, idb):
+    """``(sqrt(d2a), ida) < (sqrt(d2b), idb)``, taking square roots only for near ties (two
+    squared distances can only share a root when they are within 1e-15 of each other)."""
+    if d2a == d2b:
+        return ida < idb
+    if abs(d2a - d2b) <= 1e-15 * max(d2a, d2b):
+        sa = math.sqrt(d2a)
+        sb = math.sqrt(d2b)
+        if sa == sb:
+            return ida < idb
+        return sa < sb
+    return d2a < d2b
+
+
+@nb.njit(cache=True, error_model="numpy")
 def _gap(q, f):
     """Distance (cell units) from coordinate ``f`` to cell ``q``, 0 inside."""
     if f < q:
@@ -74,14 +89,14 @@ def _gap(q, f):
     return 0.0
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _cell_coord(f, dim):
     return int(min(max(math.floor(f), 0.0), dim - 1.0))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, dims, inv_h,
-              margin, out_slot, out_key, row0):
+              margin, shift, slop, out_slot, out_key, row0):
     """Top ``kk`` (by ``(distance, id)``) of the slots ``i0 <= i < i1``.
 
     Parameters
@@ -91,6 +106,10 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
         be the array ``out_slot`` itself (a row is read before it is written).
     position : (n, d) float, metres; ids : (n,) int, agent index used to break ties.
     cell_start, cell_items, origin, dims, inv_h, margin : the grid (see ``bin_agents``).
+    shift : (3,) float, m; slop : float, m. The grid may index other positions ``g`` of the
+        same slots (e.g. those of an earlier step) provided ``|position_j - shift - g_j| <=
+        slop`` for every slot: the query point is then ``position_i - shift`` and every bound
+        is widened by ``slop``. Zeros when the grid indexes ``position`` itself.
     out_slot : (rows, kk) int, row ``i - row0`` receives slot ``i``'s neighbours.
     out_key : (rows, kk) float, their distances (m), or an empty (0, kk) array (not kept).
     row0 : int, first row (0 when the outputs cover every slot).
@@ -103,9 +122,7 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
     passes arrays, which costs more than the distance itself.
     """
     d = position.shape[1]
-    bkey = np.empty(kk)
     bd2 = np.empty(kk)
-    bid = np.empty(kk, dtype=np.int64)
     bslot = np.empty(kk, dtype=np.int64)
     have_warm = warm.shape[0] == position.shape[0] and warm.shape[1] >= kk
     slack = (1.0 + PRUNE_SLACK) * inv_h
@@ -114,9 +131,9 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
         x0 = position[i, 0]
         x1 = position[i, 1]
         x2 = position[i, 2] if d == 3 else 0.0
-        f0 = (x0 - origin[0]) * inv_h
-        f1 = (x1 - origin[1]) * inv_h
-        f2 = (x2 - origin[2]) * inv_h if d == 3 else 0.5
+        f0 = (x0 - shift[0] - origin[0]) * inv_h
+        f1 = (x1 - shift[1] - origin[1]) * inv_h
+        f2 = (x2 - shift[2] - origin[2]) * inv_h if d == 3 else 0.5
         # a warm row of kk distinct other agents bounds the K-th distance: candidates beyond
         # it cannot enter the list, and one block of cells covers the bound
         lim = math.inf
@@ -142,7 +159,7 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
         ring = -1 if lim < math.inf else 0
         while True:
             if ring < 0:
-                reach = bound * slack + 2.0 * margin + 1e-300
+                reach = (bound + slop) * slack + 2.0 * margin + 1e-300
                 lo0 = _cell_coord(f0 - reach, dims[0])
                 hi0 = _cell_coord(f0 + reach, dims[0])
                 lo1 = _cell_coord(f1 - reach, dims[1])
@@ -167,7 +184,7 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
                             continue
                         if lim < math.inf:
                             g2 = _gap(q2, f2)
-                            thr = bound * slack + 2.0 * margin + 1e-300
+                            thr = (bound + slop) * slack + 2.0 * margin + 1e-300
                             if g0 * g0 + g1 * g1 + g2 * g2 > thr * thr:
                                 continue
                         c = (q0 * dims[1] + q1) * dims[2] + q2
@@ -183,28 +200,27 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
                                 d2 += dz * dz
                             if d2 > lim:
                                 continue
-                            s = math.sqrt(d2)
-                            ident = ids[j]
                             p = cnt
-                            while p > 0 and (s < bkey[p - 1]
-                                             or (s == bkey[p - 1] and ident < bid[p - 1])):
+                            while p > 0:
+                                e = bd2[p - 1]
+                                if d2 > e and d2 - e > 1e-15 * d2:
+                                    break
+                                clearly = d2 < e and e - d2 > 1e-15 * e
+                                if not (clearly or before(d2, ids[j], e, ids[bslot[p - 1]])):
+                                    break
                                 p -= 1
-                            if p >= kk or (p > 0 and bid[p - 1] == ident):
+                            if p >= kk or (p > 0 and bslot[p - 1] == j):
                                 continue
                             for u in range(cnt if cnt < kk else kk - 1, p, -1):
-                                bkey[u] = bkey[u - 1]
                                 bd2[u] = bd2[u - 1]
-                                bid[u] = bid[u - 1]
                                 bslot[u] = bslot[u - 1]
-                            bkey[p] = s
                             bd2[p] = d2
-                            bid[p] = ident
                             bslot[p] = j
                             if cnt < kk:
                                 cnt += 1
                             if cnt == kk:
                                 lim = bd2[kk - 1] * (1.0 + 1e-14)
-                                bound = bkey[kk - 1]
+                                bound = math.sqrt(bd2[kk - 1])
             if ring < 0:
                 break
             # stop once every cell beyond the visited block is farther than the K-th
@@ -223,7 +239,7 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
                 gap = min(gap, (c2 + ring + 1.0) - f2)
             if gap == math.inf:
                 break
-            if cnt == kk and gap - 2.0 * margin > bound * slack:
+            if cnt == kk and gap - 2.0 * margin > (bound + slop) * slack:
                 break
             ring += 1
         r = i - row0
@@ -231,12 +247,12 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
             out_slot[r, t] = bslot[t] if t < cnt else -1
         if out_key.shape[0] > 0:
             for t in range(kk):
-                out_key[r, t] = bkey[t] if t < cnt else math.inf
-        total += bkey[kk - 1] if cnt == kk else 0.0
+                out_key[r, t] = math.sqrt(bd2[t]) if t < cnt else math.inf
+        total += math.sqrt(bd2[kk - 1]) if cnt == kk else 0.0
     return total
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, error_model="numpy")
 def knn_all(position, ids, cell_start, cell_items, origin, dims, inv_h, margin, kk, warm,
             out_slot, out_key, nchunk):
     """``knn_range`` over all slots, ``nchunk`` work units shared among the threads.
@@ -249,8 +265,8 @@ def knn_all(position, ids, cell_start, cell_items, origin, dims, inv_h, margin, 
     kth = np.zeros(nchunk)
     for ch in nb.prange(nchunk):
         kth[ch] = knn_range(ch * per, min(n, (ch + 1) * per), kk, warm, position, ids,
-                            cell_start, cell_items, origin, dims, inv_h, margin, out_slot,
-                            out_key, 0)
+                            cell_start, cell_items, origin, dims, inv_h, margin, np.zeros(3),
+                            0.0, out_slot, out_key, 0)
     return kth.sum()
 
 

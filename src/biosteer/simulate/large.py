@@ -1,11 +1,12 @@
 """A fast TVA engine for large flocks (10^4 ... 10^6 agents), compiled with numba.
 
-One step is a grid K-nearest-neighbour search warm-started from the last step's neighbours
-(``biosteer.neighbours.grid``), the TVA law with Algorithm 1's K + 1 fallback
-(``biosteer.laws.tva``) and the exact zero-order-hold step (``biosteer.geometry.exact_step``),
-fused in parallel kernels. The state is kept in cell order (agents near in space are near in
-memory) and re-sorted every ``resort_every`` steps. Results agree with
-``simulate(make_tva(params), ...)`` to round-off; the record has the same variables, plus the
+One step is an exact K-nearest-neighbour search (``biosteer.neighbours.grid``), the TVA law
+with Algorithm 1's K + 1 fallback (``biosteer.laws.tva``) and the exact zero-order-hold step
+(``biosteer.geometry.exact_step``), fused in parallel kernels. Neighbours come from candidate
+lists that stay provably exact while the agents move little relative to the flock (see
+``LargeTVA``); the state is kept in cell order (agents near in space are near in memory) and
+re-sorted at each rebuild. Results agree with ``simulate(make_tva(params), ...)`` to
+round-off; the record has the same variables, plus the
 per-step traces ``flock_contrast_per_step``, ``polarization_per_step`` and
 ``fallbacks_per_step`` on the ``step`` dimension (kept even when snapshots are decimated).
 """
@@ -25,7 +26,7 @@ from biosteer.geometry.state import AgentState
 from biosteer.laws.base import Controls, Diagnostic
 from biosteer.laws.tva import TVAParams
 from biosteer.neighbours.graph import communication_groups
-from biosteer.neighbours.grid import CELL_SCALE, adaptive_grid
+from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid
 from biosteer.neighbours.knn import check_k, knn
 from biosteer.simulate.engine import ProgressFn
 from biosteer.simulate.record import MemoryRecorder, Recorder
@@ -38,26 +39,36 @@ IntArray = NDArray[np.int64]
 class LargeTVA:
     """The state of a large TVA flock and its step (kept in cell order internally).
 
+    Neighbours come from candidate lists (Verlet lists): at a rebuild every agent gets its
+    ``m`` nearest (``m = max(2K, K + 4)``) and the distance ``bound_i`` of the m-th, and the
+    state is re-sorted into the cells of the grid. Each step re-ranks the lists by the new
+    distances; a list is trusted only while its (K+1)-th distance is below ``bound_i -
+    delta_i - delta_max``, where ``delta_j`` is how far agent j strayed from its rebuild
+    position moved with the flock's mean drift: then no outsider can be nearer. A row that
+    cannot be proven is searched exactly on the rebuild grid (a rescue); the lists are rebuilt
+    when one step needs rescues for 1/32 of the rows or the rescues since the last rebuild
+    reach n/2. A flock too crowded for the grid uses the KD-tree.
+
     Parameters
     ----------
     initial : AgentState, 2D or 3D.
     params : TVAParams (``k_schedule`` honoured).
     dt : float, s, control period.
     speed : None (keep ``initial.speed``) or anything ``simulate`` accepts, m/s.
-    resort_every : int, steps between re-sorts of the state into cell order.
-    cell_scale : float, grid cell side over the mean K-th neighbour distance.
+    list_size : int, optional, candidates per agent ``m`` (>= K + 1).
+    cell_scale : float, grid cell side over the mean m-th neighbour distance.
     """
 
     def __init__(self, initial: AgentState, params: TVAParams, dt: float, speed: object = None,
-                 *, resort_every: int = 16, cell_scale: float = CELL_SCALE) -> None:
+                 *, list_size: int | None = None, cell_scale: float = CELL_SCALE) -> None:
         if not dt > 0:
             raise ValueError(f"dt: must be > 0, got {dt}")
-        if resort_every < 1:
-            raise ValueError(f"resort_every: must be >= 1, got {resort_every}")
         n = initial.n
         check_k(params.k_max, n, "k_schedule" if params.k_max != params.k else "k")
+        if list_size is not None and list_size < params.k_max + 1:
+            raise ValueError(f"list_size: must be >= K + 1 = {params.k_max + 1}, got {list_size}")
         self.params, self.dt, self.cell_scale = params, float(dt), float(cell_scale)
-        self.resort_every = int(resort_every)
+        self.list_size = list_size
         self.n, self.dim = n, initial.dim
         self._speed_fn: SpeedFn | None = None if speed is None else as_speed_fn(speed, n, dt)
         self.t0 = float(initial.time)
@@ -68,10 +79,20 @@ class LargeTVA:
         self.speed = np.ascontiguousarray(initial.speed, dtype=np.float64).copy()
         self.speed = self._speed_at(self.time)
         self.curvature = np.zeros((n, self.dim - 1))
-        self.nbr = np.empty((0, params.k), dtype=np.int64)
-        self._kth_mean: float | None = None
         self._arange = np.arange(n, dtype=np.int64)
         self.k = params.k_at(self.time)
+        self.lists = np.empty((0, 1), dtype=np.int32)
+        self.bound = np.empty(0)
+        self.ref = np.empty((0, self.dim))
+        self.shift = np.zeros(3)
+        self.dmax = 0.0
+        self._ref_scale = 0.0
+        self._grid: Grid | None = None
+        self._kd_tree = False
+        self._rebuild_due = True
+        self._rescued = 0.0
+        self._drift = np.zeros(3)
+        self.rebuilds = 0
         self._diag: dict[str, Any] = {}
 
     @property
@@ -84,23 +105,73 @@ class LargeTVA:
             return self.speed
         return np.ascontiguousarray(np.asarray(self._speed_fn(t), dtype=float)[self.ids])
 
+    def _width(self, k: int) -> int:
+        m = self.list_size if self.list_size is not None else max(2 * k, k + 4)
+        return int(min(max(m, k + 1), self.n - 1))
+
     def _resort(self, order: IntArray) -> None:
         """Permute the state so that slot ``s`` holds what slot ``order[s]`` held."""
         self.position = self.position[order]
         self.frame = self.frame[order]
         self.speed = self.speed[order]
         self.ids = self.ids[order]
-        if self.nbr.shape[0] == self.n:
-            inverse = np.empty(self.n, dtype=np.int64)
+        if self.lists.shape[0] == self.n:
+            inverse = np.empty(self.n, dtype=np.int32)
             inverse[order] = self._arange
-            self.nbr = inverse[self.nbr[order]]
+            self.lists = inverse[self.lists[order]]
+
+    def _rebuild(self, k: int) -> None:
+        """New candidate lists on a grid of the current positions (or the KD-tree mode)."""
+        from biosteer.neighbours import grid_kernels as gk
+        from biosteer.simulate import large_kernels as lk
+
+        n, m = self.n, self._width(k)
+        same = self.lists.shape == (n, m)
+        finite = self.bound[np.isfinite(self.bound)] if same else self.bound[:0]
+        estimate = float(finite.mean()) if finite.size else None
+        grid = adaptive_grid(self.position, m, estimate, cell_scale=self.cell_scale)
+        self._grid = grid
+        self._kd_tree = grid.crowded
+        if grid.crowded:
+            self.lists = np.empty((0, 1), dtype=np.int32)
+            return
+        self._resort(grid.cell_items)
+        warm = self.lists if same else np.empty((0, m), dtype=np.int32)
+        if not same:
+            self.lists = np.empty((n, m), dtype=np.int32)
+        self.bound = np.empty(n)
+        spec = grid.spec
+        lk.build_lists(self.position, self.ids, grid.cell_start, self._arange, spec.origin,
+                       spec.dims, spec.inv_h, spec.margin, warm, self.lists, self.bound,
+                       gk.n_chunks(n))
+        self.ref = self.position.copy()
+        self._ref_scale = float(np.abs(self.ref).max())
+        self.shift = np.zeros(3)
+        self.dmax = 0.0
+        self._rebuild_due = False
+        self._rescued = 0.0
+        self.rebuilds += 1
+
+    def _kd_tree_lists(self, k: int) -> None:
+        """Lists of the K + 1 nearest from the reference KD-tree search (crowded flocks)."""
+        n, ids = self.n, self.ids
+        position = np.empty_like(self.position)
+        position[ids] = self.position
+        index, _ = knn(position, min(k + 1, n - 1))
+        slot_of = np.empty(n, dtype=np.int32)
+        slot_of[ids] = self._arange
+        self.lists = np.ascontiguousarray(slot_of[index[ids]])
+        self.bound = np.full(n, np.inf)
+        self.ref = self.position
+        self.shift = np.zeros(3)
+        self.dmax = 0.0
 
     def compute_controls(self, keep: bool = False) -> dict[str, float]:
         """Neighbours and TVA controls of the current state (sets ``curvature``).
 
         Returns the step's flock summaries: ``flock_contrast``, ``polarization``,
-        ``fallbacks`` (count) and ``kth_mean`` (m). With ``keep`` the per-agent diagnostics
-        are kept for ``snapshot``.
+        ``fallbacks`` and ``unproven`` (rows searched on the grid) counts. With ``keep`` the
+        per-agent diagnostics are kept for ``snapshot``.
         """
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_kernels as lk
@@ -108,64 +179,58 @@ class LargeTVA:
         n, d = self.n, self.dim
         k = self.params.k_at(self.time)
         check_k(k, n)
-        if k != self.k or self.nbr.shape[1] != k:
+        if k != self.k:
             self.k = k
-            self.nbr = np.empty((0, k), dtype=np.int64)
-        grid = adaptive_grid(self.position, k, self._kth_mean, cell_scale=self.cell_scale)
-        spec, cell_start, cell_items = grid.spec, grid.cell_start, grid.cell_items
-        if self.steps_done % self.resort_every == 0:
-            self._resort(cell_items)
-            cell_items = self._arange
-        warm = self.nbr
-        if warm.shape[0] != n:
-            self.nbr = np.empty((n, k), dtype=np.int64)
-        given_extra = np.empty(0, dtype=np.int64)
-        kth_mean = 0.0
-        if grid.crowded:
-            given_extra, kth_mean = self._kd_tree_neighbours(k)
+            self._rebuild_due = True
+        if self._rebuild_due or self._kd_tree:
+            self._rebuild(k)
+        if self._kd_tree:
+            self._kd_tree_lists(k)
+        grid = self._grid
+        assert grid is not None
         size = n if keep else 0
         theta = np.empty(size)
         fallback = np.empty(size, dtype=np.bool_)
         defined = np.empty(size, dtype=np.bool_)
         extra = np.empty(size, dtype=np.int64)
+        slop = 1e-12 * (1.0 + self._ref_scale + float(np.abs(self.shift).max()) + self.dmax)
+        spec = grid.spec
         sums = lk.tva_controls(
-            self.position, self.frame, self.speed, self.ids, self.nbr, warm, k,
-            float(self.params.mu), float(self.params.fallback_tol), cell_start, cell_items,
-            spec.origin, spec.dims, spec.inv_h, spec.margin, given_extra, self.curvature, keep,
-            theta, fallback, defined, extra, gk.n_chunks(n),
+            self.position, self.frame, self.speed, self.ids, self.lists, self.bound, self.ref,
+            self.shift, self.dmax, slop, k, float(self.params.mu),
+            float(self.params.fallback_tol), grid.cell_start, self._arange, spec.origin,
+            spec.dims, spec.inv_h, spec.margin, self.curvature, keep, theta, fallback, defined,
+            extra, gk.n_chunks(n),
         ).sum(axis=0)
-        self._kth_mean = kth_mean if grid.crowded else float(sums[1]) / n
+        # a rescue costs about what rebuilding one list costs: rebuild once the rescues since
+        # the last rebuild add up to half a rebuild, or one step needs many of them
+        self._rescued += float(sums[1])
+        if sums[1] * 32 > n or self._rescued * 2 > n:
+            self._rebuild_due = True
+        self._drift[:d] = sums[6:6 + d] / n
         summary = {
             "flock_contrast": float(sums[0]),
             "polarization": float(np.linalg.norm(sums[3:3 + d] / n)),
             "fallbacks": float(sums[2]),
-            "kth_mean": self._kth_mean,
+            "unproven": float(sums[1]),
         }
         if keep:
             self._diag = {"theta": theta, "fallback": fallback, "defined": defined,
                           "extra": extra, "summary": summary}
         return summary
 
-    def _kd_tree_neighbours(self, k: int) -> tuple[IntArray, float]:
-        """Fill ``nbr`` from the reference KD-tree search (crowded flocks); returns the slots
-        of the (K+1)-th neighbours (-1 when n - 1 == K) and the mean K-th distance."""
-        n, ids = self.n, self.ids
-        position = np.empty_like(self.position)
-        position[ids] = self.position
-        index, distance = knn(position, min(k + 1, n - 1))
-        slot_of = np.empty(n, dtype=np.int64)
-        slot_of[ids] = self._arange
-        slots = slot_of[index[ids]]
-        self.nbr[:] = slots[:, :k]
-        extra = (np.ascontiguousarray(slots[:, k]) if slots.shape[1] > k
-                 else np.full(n, -1, dtype=np.int64))
-        return extra, float(distance[:, k - 1].mean())
-
     def advance(self) -> None:
         """Apply the current controls over one step of ``dt`` (exact step, in place)."""
+        from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_kernels as lk
 
-        lk.exact_step_inplace(self.position, self.frame, self.speed, self.curvature, self.dt)
+        # any common shift keeps the bound valid; the mean drift keeps delta_max small
+        shift = self.shift + self._drift * self.dt
+        ref = self.ref if not self._kd_tree else np.empty((0, self.dim))
+        self.dmax = float(lk.exact_step_inplace(self.position, self.frame, self.speed,
+                                                self.curvature, self.dt, ref, shift,
+                                                gk.n_chunks(self.n)))
+        self.shift = shift
         self.steps_done += 1
         self.speed = self._speed_at(self.time)
 
@@ -191,7 +256,7 @@ class LargeTVA:
         curvature[ids] = self.curvature
         dg = self._diag
         used = np.full((n, self.params.k_max + 1), -1, dtype=np.int64)
-        used[ids, :k] = ids[self.nbr]
+        used[ids, :k] = ids[self.lists[:, :k]]
         rows = np.nonzero(dg["extra"] >= 0)[0]
         used[ids[rows], k] = ids[dg["extra"][rows]]
 
@@ -244,7 +309,7 @@ def run_large_tva(
     groups: bool = True,
     progress: ProgressFn | None = None,
     attrs: Mapping[str, Any] | None = None,
-    resort_every: int = 16,
+    list_size: int | None = None,
 ) -> xr.Dataset:
     """Run TVA on a large flock; the fast counterpart of ``simulate(make_tva(params), ...)``.
 
@@ -258,7 +323,7 @@ def run_large_tva(
     recorder : any ``Recorder`` (overrides ``store``).
     groups : bool, compute communication groups at snapshots (costly for huge flocks).
     progress : called as ``progress(done, total)`` after each step.
-    attrs : extra Dataset attributes. resort_every : int, see ``LargeTVA``.
+    attrs : extra Dataset attributes. list_size : int, see ``LargeTVA``.
 
     Returns
     -------
@@ -270,7 +335,7 @@ def run_large_tva(
         raise ValueError(f"record_every: must be >= 1, got {record_every}")
     if steps < 1:
         raise ValueError(f"steps: must be >= 1, got {steps}")
-    engine = LargeTVA(initial, params, dt, speed, resort_every=resort_every)
+    engine = LargeTVA(initial, params, dt, speed, list_size=list_size)
     n_records = steps // record_every + 1 + (1 if steps % record_every else 0)
     rec: Recorder
     if recorder is not None:

@@ -13,151 +13,267 @@ import math
 
 import numpy as np
 
-from biosteer.neighbours.grid_kernels import knn_range
+from biosteer.neighbours.grid_kernels import before, knn_range
 from biosteer.neighbours.numba_cache import configure_cache
 
 configure_cache()
 
 import numba as nb  # noqa: E402  (the cache folder must be set before numba is imported)
 
-#: per-chunk sums returned by ``tva_controls``: contrast, K-th distance, fallbacks, tangent
-N_SUMS = 6
+#: columns of the per-chunk sums of ``tva_controls``: contrast, failed lists, fallbacks,
+#: tangents (3), velocities (3)
+N_SUMS = 9
 
 
-@nb.njit(cache=True)
-def _mean_velocity(i, width, slots, frame, speed, v):
-    """``v`` (d,) = mean of ``nu_j x_j`` over ``slots[i, :width]``; returns (norm, scale)."""
-    d = v.shape[0]
-    for a in range(d):
-        v[a] = 0.0
-    scale = 0.0
-    for t in range(width):
-        j = slots[i, t]
-        for a in range(d):
-            v[a] += speed[j] * frame[j, 0, a]
-        scale += speed[j]
-    sq = 0.0
-    for a in range(d):
-        v[a] = v[a] / width
-        sq += v[a] * v[a]
-    return math.sqrt(sq), scale / width
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def build_lists(position, ids, cell_start, cell_items, origin, dims, inv_h, margin, warm,
+                lists, bound, nchunk):
+    """Candidate lists: the ``m`` nearest of every slot (``lists`` (n, m), written) and
+    ``bound`` (n,), the distance of the m-th (``inf`` when the list holds everyone), so that
+    every agent outside a list is at least ``bound`` away. ``warm``: see ``knn_range``."""
+    n = position.shape[0]
+    m = lists.shape[1]
+    everyone = m >= n - 1
+    nchunk = max(min(n, nchunk), 1)
+    per = (n + nchunk - 1) // nchunk
+    for ch in nb.prange(nchunk):
+        i0 = ch * per
+        i1 = min(n, i0 + per)
+        knn_range(i0, i1, m, warm, position, ids, cell_start, cell_items, origin, dims, inv_h,
+                  margin, np.zeros(3), 0.0, lists, np.empty((0, m)), 0)
+        for i in range(i0, i1):
+            j = lists[i, m - 1]
+            d2 = 0.0
+            for a in range(position.shape[1]):
+                dx = position[i, a] - position[j, a]
+                d2 += dx * dx
+            bound[i] = math.inf if everyone else math.sqrt(d2)
 
 
-@nb.njit(cache=True, parallel=True)
-def tva_controls(position, frame, speed, ids, nbr, warm, k, mu, tol, cell_start, cell_items,
-                 origin, dims, inv_h, margin, given_extra, curvature, keep, theta, fallback,
-                 defined, extra, nchunk):
-    """Neighbour search and the TVA law (Algorithm 1) for every slot.
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def tva_controls(position, frame, speed, ids, lists, bound, ref, shift, dmax, slop, k, mu, tol,
+                 cell_start, cell_items, origin, dims, inv_h, margin, curvature, keep, theta,
+                 fallback, defined, extra, nchunk):
+    """Exact neighbours from the candidate lists, and the TVA law (Algorithm 1), every slot.
 
     Parameters
     ----------
     position : (n, d) float, m; frame : (n, d, d) float, rows x, y[, z]; speed : (n,), m/s.
-    ids : (n,) int agent indices; nbr : (n, k) int slots, written (the K nearest).
-    warm : nbr itself (last step's neighbours, a bound) or an empty (0, k) array (cold).
+    ids : (n,) int, agent indices (break distance ties).
+    lists : (n, m) int slots, re-sorted in place by (distance, id); ``m >= K + 1``.
+    bound : (n,) float, m: every agent outside ``lists[i]`` was at least ``bound[i]`` from
+        ``i`` at the positions ``ref`` (n, d) the lists were built on.
+    shift : (3,) float, m, and dmax : float, m: ``|position_j - ref_j - shift| <= dmax`` for
+        all j, so an outsider is now farther than ``bound_i - delta_i - dmax``. slop : float,
+        m, absolute rounding allowance.
     k : int, K; mu : float, 1/s; tol : float, Algorithm 1's relative tolerance.
-    cell_start, cell_items, origin, dims, inv_h, margin : the grid.
-    given_extra : (n,) int or empty: when given, ``nbr`` already holds the K nearest (from a
-        KD-tree) and ``given_extra`` the (K+1)-th, and the grid is not searched.
+    cell_start, cell_items, origin, dims, inv_h, margin : the grid of ``ref``, searched for
+        a row whose list cannot be proven to hold its K + 1 nearest.
     curvature : (n, d - 1) float, 1/m, written.
-    keep : bool, also write the per-agent diagnostics ``theta`` (n,) (contrast),
-        ``fallback`` (n,), ``defined`` (n,) and ``extra`` (n,) (the (K+1)-th slot or -1).
+    keep : bool, also write ``theta`` (n,) (contrast), ``fallback`` (n,), ``defined`` (n,)
+        and ``extra`` (n,) (the (K+1)-th slot where Algorithm 1 used it, else -1).
     nchunk : int, work units.
 
     Returns
     -------
-    (nchunk, N_SUMS) float : per chunk: sum of Theta_i, sum of K-th distances, number of
-    fallbacks, sum of the tangents (d columns).
+    (nchunk, N_SUMS) float, per chunk (see ``N_SUMS``).
     """
     n, d = position.shape
+    m = lists.shape[1]
+    kq = min(k + 1, n - 1)
+    can_widen = k + 1 <= n - 1
     nchunk = max(min(n, nchunk), 1)
     per = (n + nchunk - 1) // nchunk
     sums = np.zeros((nchunk, N_SUMS))
-    can_widen = k + 1 <= n - 1
-    search = given_extra.shape[0] != n
     for ch in nb.prange(nchunk):
         i0 = ch * per
         i1 = min(n, i0 + per)
-        if search:
-            sums[ch, 1] = knn_range(i0, i1, k, warm, position, ids, cell_start, cell_items,
-                                    origin, dims, inv_h, margin, nbr, np.empty((0, k)), 0)
-        v = np.empty(d)
-        wide = np.empty((1, k + 1), dtype=nbr.dtype)
-        no_key = np.empty((0, k + 1))
-        empty = np.empty((0, k + 1), dtype=nbr.dtype)
+        d2s = np.empty(m)
+        sl = np.empty(m, dtype=np.int64)
+        wide = np.empty((1, kq), dtype=lists.dtype)
+        no_key = np.empty((0, kq))
+        acc_contrast = 0.0
+        acc_fallback = 0.0
+        n_unproven = 0.0
+        tan0 = tan1 = tan2 = vel0 = vel1 = vel2 = 0.0
         for i in range(i0, i1):
-            norm, scale = _mean_velocity(i, k, nbr, frame, speed, v)
-            fell_back = norm <= tol * scale
-            slot_extra = -1
-            if fell_back and can_widen:
-                if search:
-                    knn_range(i, i + 1, k + 1, empty, position, ids, cell_start, cell_items,
-                              origin, dims, inv_h, margin, wide, no_key, i)
-                else:
-                    for t in range(k):
-                        wide[0, t] = nbr[i, t]
-                    wide[0, k] = given_extra[i]
-                norm, scale = _mean_velocity(0, k + 1, wide, frame, speed, v)
-                slot_extra = wide[0, k]
+            x0 = position[i, 0]
+            x1 = position[i, 1]
+            x2 = position[i, 2] if d == 3 else 0.0
+            for t in range(m):
+                j = lists[i, t]
+                dx = x0 - position[j, 0]
+                dy = x1 - position[j, 1]
+                d2 = dx * dx + dy * dy
+                if d == 3:
+                    dz = x2 - position[j, 2]
+                    d2 += dz * dz
+                d2s[t] = d2
+                sl[t] = j
+            # insertion sort by (distance, id): last step's order is almost right, and ids
+            # are only looked up for near ties
+            moved = False
+            for t in range(1, m):
+                kd = d2s[t]
+                ks = sl[t]
+                u = t
+                while u > 0:
+                    e = d2s[u - 1]
+                    if kd > e and kd - e > 1e-15 * kd:
+                        break
+                    if not (kd < e and e - kd > 1e-15 * e) and not before(
+                            kd, ids[ks], e, ids[sl[u - 1]]):
+                        break
+                    d2s[u] = e
+                    sl[u] = sl[u - 1]
+                    u -= 1
+                if u != t:
+                    d2s[u] = kd
+                    sl[u] = ks
+                    moved = True
+            if moved:
+                for t in range(m):
+                    lists[i, t] = sl[t]
+            proven = True
+            if bound[i] < math.inf:
+                e0 = x0 - ref[i, 0] - shift[0]
+                e1 = x1 - ref[i, 1] - shift[1]
+                e2 = x2 - ref[i, 2] - shift[2] if d == 3 else 0.0
+                own = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+                reach = math.sqrt(d2s[kq - 1]) * (1.0 + 1e-12) + slop
+                proven = reach < bound[i] - own - dmax
+            if not proven:
+                n_unproven += 1.0
+                knn_range(i, i + 1, kq, lists, position, ids, cell_start, cell_items, origin,
+                          dims, inv_h, margin, shift, dmax + slop, wide, no_key, i)
+                for t in range(kq):
+                    sl[t] = wide[0, t]
+            # Algorithm 1 on the K nearest, then the K + 1 nearest if their mean vanishes
+            width = k
+            while True:
+                v0 = 0.0
+                v1 = 0.0
+                v2 = 0.0
+                scale = 0.0
+                for t in range(width):
+                    j = sl[t]
+                    nu = speed[j]
+                    v0 += nu * frame[j, 0, 0]
+                    v1 += nu * frame[j, 0, 1]
+                    if d == 3:
+                        v2 += nu * frame[j, 0, 2]
+                    scale += nu
+                v0 = v0 / width
+                v1 = v1 / width
+                v2 = v2 / width
+                norm = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+                scale = scale / width
+                if width == k:
+                    fell_back = norm <= tol * scale
+                    if fell_back and can_widen:
+                        width = k + 1
+                        continue
+                break
             ok = norm > tol * scale
-            dot = 0.0
-            for a in range(d):
-                v[a] = v[a] / norm if ok else 0.0
-                dot += frame[i, 0, a] * v[a]
-            for b in range(d - 1):
-                tr = 0.0
-                for a in range(d):
-                    tr += frame[i, 1 + b, a] * v[a]
-                curvature[i, b] = mu * tr / speed[i]
+            if ok:
+                v0 = v0 / norm
+                v1 = v1 / norm
+                v2 = v2 / norm
+            else:
+                v0 = 0.0
+                v1 = 0.0
+                v2 = 0.0
+            t0 = frame[i, 0, 0]
+            t1 = frame[i, 0, 1]
+            t2 = frame[i, 0, 2] if d == 3 else 0.0
+            dot = t0 * v0 + t1 * v1
+            tr = frame[i, 1, 0] * v0 + frame[i, 1, 1] * v1
+            if d == 3:
+                dot += t2 * v2
+                tr += frame[i, 1, 2] * v2
+                curvature[i, 1] = mu * (frame[i, 2, 0] * v0 + frame[i, 2, 1] * v1
+                                        + frame[i, 2, 2] * v2) / speed[i]
+            curvature[i, 0] = mu * tr / speed[i]
             contrast = 1.0 - dot
-            sums[ch, 0] += contrast
-            sums[ch, 2] += 1.0 if fell_back else 0.0
-            for a in range(d):
-                sums[ch, 3 + a] += frame[i, 0, a]
+            acc_contrast += contrast
+            acc_fallback += 1.0 if fell_back else 0.0
+            tan0 += t0
+            tan1 += t1
+            tan2 += t2
+            vel0 += speed[i] * t0
+            vel1 += speed[i] * t1
+            vel2 += speed[i] * t2
             if keep:
                 theta[i] = contrast
                 fallback[i] = fell_back
                 defined[i] = ok
-                extra[i] = slot_extra
+                extra[i] = sl[k] if width > k else -1
+        sums[ch, 0] = acc_contrast
+        sums[ch, 1] = n_unproven
+        sums[ch, 2] = acc_fallback
+        sums[ch, 3] = tan0
+        sums[ch, 4] = tan1
+        sums[ch, 5] = tan2
+        sums[ch, 6] = vel0
+        sums[ch, 7] = vel1
+        sums[ch, 8] = vel2
     return sums
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _sinc(a):
     return math.sin(a) / a if a != 0.0 else 1.0
 
 
-@nb.njit(cache=True, parallel=True)
-def exact_step_inplace(position, frame, speed, curvature, dt):
-    """``biosteer.geometry.exact_step`` for every slot, updating ``position`` and ``frame``."""
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def exact_step_inplace(position, frame, speed, curvature, dt, ref, shift, nchunk):
+    """``biosteer.geometry.exact_step`` for every slot (its formulas, in its order), updating
+    ``position`` and ``frame`` in place.
+
+    Returns ``max_j |position_j - ref_j - shift|`` after the step (m; 0 when ``ref`` is
+    empty): how far the agents strayed from the reference positions moved by ``shift``.
+    """
     n, d = position.shape
-    for i in nb.prange(n):
-        length = speed[i] * dt
-        u = curvature[i, 0]
-        v = curvature[i, 1] if d == 3 else 0.0
-        a = math.sqrt(u * u + v * v) * length if d == 3 else u * length
-        c = math.cos(a)
-        ls = length * _sinc(a)
-        half = _sinc(0.5 * a)
-        lf = length * length * 0.5 * half * half
-        if d == 2:
-            x0, x1 = frame[i, 0, 0], frame[i, 0, 1]
-            y0, y1 = frame[i, 1, 0], frame[i, 1, 1]
-            position[i, 0] += ls * x0 + (lf * u) * y0
-            position[i, 1] += ls * x1 + (lf * u) * y1
-            s = u * ls
-            frame[i, 0, 0] = c * x0 + s * y0
-            frame[i, 0, 1] = c * x1 + s * y1
-            frame[i, 1, 0] = -s * x0 + c * y0
-            frame[i, 1, 1] = -s * x1 + c * y1
-        else:
-            m00, m01, m02 = c, u * ls, v * ls
-            m10, m11, m12 = -u * ls, 1.0 - u * u * lf, -u * v * lf
-            m20, m21, m22 = -v * ls, -u * v * lf, 1.0 - v * v * lf
-            for a_ in range(3):
-                x = frame[i, 0, a_]
-                y = frame[i, 1, a_]
-                z = frame[i, 2, a_]
-                position[i, a_] += ls * x + lf * (u * y + v * z)
-                frame[i, 0, a_] = m00 * x + m01 * y + m02 * z
-                frame[i, 1, a_] = m10 * x + m11 * y + m12 * z
-                frame[i, 2, a_] = m20 * x + m21 * y + m22 * z
+    nchunk = max(min(n, nchunk), 1)
+    per = (n + nchunk - 1) // nchunk
+    far = np.zeros(nchunk)
+    track = ref.shape[0] == n
+    for ch in nb.prange(nchunk):
+        for i in range(ch * per, min(n, (ch + 1) * per)):
+            length = speed[i] * dt
+            u = curvature[i, 0]
+            v = curvature[i, 1] if d == 3 else 0.0
+            a = math.sqrt(u * u + v * v) * length if d == 3 else u * length
+            c = math.cos(a)
+            ls = length * _sinc(a)
+            half = _sinc(0.5 * a)
+            lf = length * length * 0.5 * half * half
+            if d == 2:
+                x0, x1 = frame[i, 0, 0], frame[i, 0, 1]
+                y0, y1 = frame[i, 1, 0], frame[i, 1, 1]
+                position[i, 0] += ls * x0 + (lf * u) * y0
+                position[i, 1] += ls * x1 + (lf * u) * y1
+                s = u * ls
+                frame[i, 0, 0] = c * x0 + s * y0
+                frame[i, 0, 1] = c * x1 + s * y1
+                frame[i, 1, 0] = -s * x0 + c * y0
+                frame[i, 1, 1] = -s * x1 + c * y1
+            else:
+                m00, m01, m02 = c, u * ls, v * ls
+                m10, m11, m12 = -u * ls, 1.0 - u * u * lf, -u * v * lf
+                m20, m21, m22 = -v * ls, -u * v * lf, 1.0 - v * v * lf
+                for b in range(3):
+                    x = frame[i, 0, b]
+                    y = frame[i, 1, b]
+                    z = frame[i, 2, b]
+                    position[i, b] += ls * x + lf * (u * y + v * z)
+                    frame[i, 0, b] = m00 * x + m01 * y + m02 * z
+                    frame[i, 1, b] = m10 * x + m11 * y + m12 * z
+                    frame[i, 2, b] = m20 * x + m21 * y + m22 * z
+            if track:
+                sq = 0.0
+                for b in range(d):
+                    e = position[i, b] - ref[i, b] - shift[b]
+                    sq += e * e
+                far[ch] = max(far[ch], math.sqrt(sq))
+    return far.max()

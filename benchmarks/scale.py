@@ -1,0 +1,131 @@
+"""Large-flock TVA: ns per agent-step of the numba engine and of a numpy + cKDTree step.
+
+Usage::
+
+    python benchmarks/scale.py            # n = 1e3 ... 1e6, 2D and 3D, K = 3 and 7
+    python benchmarks/scale.py --quick    # n = 1e3, 1e4 only
+    python benchmarks/scale.py --layout clusters
+
+Every case runs in its own subprocess, so that its peak memory is its own: ``peak B/agent`` is
+the peak of the memory allocated while the engine is created and stepped (tracemalloc, which
+sees numpy's and the engine's buffers), divided by n; the initial state the caller holds and
+the recorded history (none here) are not counted. The flock: n agents uniform in a square /
+cube of density 1 per m^2 / m^3 (``clusters``: 20 Gaussian clusters), random headings,
+0.06 m/s, mu = 1/s, dt = 0.04 s. The reference step is ``knn`` (cKDTree, all cores) for K + 1
+neighbours, Algorithm 1's mean direction, the TVA curvature and ``exact_step`` in numpy.
+This is a benchmark, not a test: it prints figures and asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+import tracemalloc
+
+import numpy as np
+
+
+def make_flock(n: int, d: int, layout: str, seed: int = 0):  # type: ignore[no-untyped-def]
+    from biosteer.geometry import AgentState, random_frames
+
+    rng = np.random.default_rng(seed)
+    side = n ** (1.0 / d)
+    if layout == "clusters":
+        centres = rng.uniform(0, side, (20, d))
+        position = centres[rng.integers(0, 20, n)] + rng.normal(size=(n, d)) * side / 40
+    else:
+        position = rng.uniform(0, side, (n, d))
+    return AgentState(position, random_frames(n, d, rng), np.full(n, 0.06))
+
+
+def reference_step(state, params, dt):  # type: ignore[no-untyped-def]
+    """One TVA step with numpy and scipy's cKDTree (no diagnostics)."""
+    from biosteer.geometry import AgentState, exact_step
+    from biosteer.laws.tva import neighbourhood_direction, tva_curvature
+    from biosteer.neighbours.knn import knn
+
+    k = params.k
+    index, _ = knn(state.position, min(k + 1, state.n - 1), workers=-1)
+    x_n, _, _ = neighbourhood_direction(state.velocity, index, k, state.speed,
+                                        params.fallback_tol)
+    curvature = tva_curvature(state.frame, state.speed, x_n, params.mu)
+    position, frame = exact_step(state.position, state.frame, state.speed, curvature, dt)
+    return AgentState(position, frame, state.speed, state.time + dt)
+
+
+def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) -> dict:
+    from biosteer.laws.tva import TVAParams
+    from biosteer.simulate.large import LargeTVA
+
+    params = TVAParams(k=k, mu=1.0)
+    dt = 0.04
+    # load the cached kernels on a small flock first, so that timing excludes compilation
+    warm = LargeTVA(make_flock(200, d, layout, seed=1), params, dt)
+    warm.step()
+    warm.step()
+    initial = make_flock(n, d, layout)
+    tracemalloc.start()
+    engine = LargeTVA(initial, params, dt)
+    t0 = time.perf_counter()
+    engine.step()  # cold search (no previous neighbours)
+    t_first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        engine.step()
+    t_engine = (time.perf_counter() - t0) / steps
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    state = initial
+    reference_step(state, params, dt)
+    t0 = time.perf_counter()
+    for _ in range(ref_steps):
+        state = reference_step(state, params, dt)
+    t_ref = (time.perf_counter() - t0) / ref_steps
+    return {"n": n, "d": d, "k": k, "engine_ns": t_engine / n * 1e9,
+            "first_step_ns": t_first / n * 1e9, "ref_ns": t_ref / n * 1e9,
+            "peak_bytes_per_agent": peak / n, "steps": steps, "ref_steps": ref_steps}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="n = 1e3 and 1e4 only")
+    parser.add_argument("--layout", choices=("uniform", "clusters"), default="uniform")
+    parser.add_argument("--case", nargs=3, type=int, metavar=("N", "D", "K"),
+                        help="run one case in this process and print it as JSON")
+    args = parser.parse_args()
+    if args.case:
+        n, d, k = args.case
+        steps = int(min(50, max(5, 2e7 // n)))
+        ref_steps = int(min(20, max(2, 2e6 // n)))
+        print(json.dumps(run_case(n, d, k, args.layout, steps, ref_steps)))
+        return
+    sizes = [1_000, 10_000] if args.quick else [1_000, 10_000, 100_000, 1_000_000]
+    import numba
+
+    print(f"layout={args.layout}, threads={numba.config.NUMBA_NUM_THREADS}, "
+          f"cpus={os.cpu_count()}")
+    head = (f"{'n':>9} {'d':>2} {'K':>2} {'engine ns':>10} {'1st step':>9} {'cKDTree ns':>11} "
+            f"{'ratio':>6} {'peak B/agent':>13}")
+    print(head)
+    print("-" * len(head))
+    for d in (2, 3):
+        for k in (3, 7):
+            for n in sizes:
+                out = subprocess.run(
+                    [sys.executable, __file__, "--layout", args.layout, "--case", str(n),
+                     str(d), str(k)], capture_output=True, text=True, check=False)
+                if out.returncode != 0:
+                    print(f"{n:>9} {d:>2} {k:>2} failed: {out.stderr.strip()[-300:]}")
+                    continue
+                r = json.loads(out.stdout.strip().splitlines()[-1])
+                print(f"{n:>9} {d:>2} {k:>2} {r['engine_ns']:>10.1f} {r['first_step_ns']:>9.0f} "
+                      f"{r['ref_ns']:>11.1f} {r['ref_ns'] / r['engine_ns']:>6.1f} "
+                      f"{r['peak_bytes_per_agent']:>13.0f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
