@@ -120,7 +120,8 @@ class PredatorConfig:
     waypoints : ((x, y), ...) m, the path of mode "path".
     pass_radius : m, see mode "pursue" (0.3 m).
     standoff : m, the scripted predator waits while a flock robot's centre is closer than
-        this within 30 deg of its heading, as the person driving it did not ram robots (0.7 m).
+        this in front of it (within 90 deg of its heading): the person driving it did not ram
+        robots (0.7 m).
     visible_to_flock : bool, whether the flock's law counts the predator as a neighbour
         (false: it is seen by the sonars only).
     """

@@ -5,7 +5,8 @@ scripted by default: mode "path" follows waypoints; mode "pursue" waits until ``
 heads for the flock's centre (it sees the flock on the motion capture, as the person could)
 and carries straight on once within ``pass_radius`` of it, passing through the flock. Met
 head-on, the robots on either side of its path turn away from it to either side: the flock
-splits. The scripted pilot never rams: it waits while a robot is within ``standoff`` ahead.
+splits. The scripted pilot does not ram: it waits while a robot is within ``standoff`` in
+front of it (robots turning into its side can still touch it; such contacts are reported).
 Mode "keyboard" drives it live from the terminal (w/s: faster/slower, a/d: turn left/right,
 space: stop).
 
@@ -33,8 +34,8 @@ TURN_RATE_MAX = math.radians(60.0)
 """rad/s: the scripted driver's largest turning rate."""
 WAYPOINT_RADIUS = 0.1
 """m: a waypoint counts as reached this close."""
-STANDOFF_CONE = math.radians(30.0)
-"""rad: half-angle ahead of the predator in which ``standoff`` applies."""
+STANDOFF_CONE = math.radians(90.0)
+"""rad: half-angle ahead of the predator in which ``standoff`` applies (its front half)."""
 
 
 def steer_towards(position: FloatArray, heading: float, target: FloatArray) -> float:
