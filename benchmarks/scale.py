@@ -6,13 +6,16 @@ Usage::
     python benchmarks/scale.py --quick    # n = 1e3, 1e4 only
     python benchmarks/scale.py --layout clusters
 
-Every case runs in its own subprocess, so that its peak memory is its own: ``peak B/agent`` is
-the peak of the memory allocated while the engine is created and stepped (tracemalloc, which
-sees numpy's and the engine's buffers), divided by n; the initial state the caller holds and
-the recorded history (none here) are not counted. The flock: n agents uniform in a square /
-cube of density 1 per m^2 / m^3 (``clusters``: 20 Gaussian clusters), random headings,
-0.06 m/s, mu = 1/s, dt = 0.04 s. The reference step is ``knn`` (cKDTree, all cores) for K + 1
-neighbours, Algorithm 1's mean direction, the TVA curvature and ``exact_step`` in numpy.
+Every case runs in its own subprocess, so that its peak memory is its own: ``peak B/agent`` is the
+peak of the memory allocated while the engine is created and stepped (tracemalloc, which sees
+numpy's and the engine's buffers), divided by n; the initial state the caller holds and the recorded
+history (none here) are not counted. ``engine ns`` is wall time per agent-step, ``cpu ns`` the CPU
+time of all threads (robust when other work shares the cores; on an idle 2-core machine wall is
+about half of it); ``1st step`` is the cold first step (lists built from scratch); ``rebuilds``
+counts list rebuilds during the timed steps. The flock: n agents uniform in a square / cube of
+density 1 per m^2 / m^3 (``clusters``: 20 Gaussian clusters), random headings, 0.06 m/s, mu = 1/s,
+dt = 0.04 s. The reference step is ``knn`` (cKDTree, all cores) for K + 1 neighbours, Algorithm 1's
+mean direction, the TVA curvature and ``exact_step`` in numpy.
 This is a benchmark, not a test: it prints figures and asserts nothing.
 """
 
@@ -73,10 +76,13 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
     t0 = time.perf_counter()
     engine.step()  # cold search (no previous neighbours)
     t_first = time.perf_counter() - t0
+    engine.rebuilds = 0
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for _ in range(steps):
         engine.step()
     t_engine = (time.perf_counter() - t0) / steps
+    c_engine = (time.process_time() - c0) / steps
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     state = initial
@@ -86,6 +92,7 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
         state = reference_step(state, params, dt)
     t_ref = (time.perf_counter() - t0) / ref_steps
     return {"n": n, "d": d, "k": k, "engine_ns": t_engine / n * 1e9,
+            "engine_cpu_ns": c_engine / n * 1e9, "rebuilds": engine.rebuilds,
             "first_step_ns": t_first / n * 1e9, "ref_ns": t_ref / n * 1e9,
             "peak_bytes_per_agent": peak / n, "steps": steps, "ref_steps": ref_steps}
 
@@ -99,7 +106,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.case:
         n, d, k = args.case
-        steps = int(min(50, max(5, 2e7 // n)))
+        steps = 50
         ref_steps = int(min(20, max(2, 2e6 // n)))
         print(json.dumps(run_case(n, d, k, args.layout, steps, ref_steps)))
         return
@@ -108,8 +115,8 @@ def main() -> None:
 
     print(f"layout={args.layout}, threads={numba.config.NUMBA_NUM_THREADS}, "
           f"cpus={os.cpu_count()}")
-    head = (f"{'n':>9} {'d':>2} {'K':>2} {'engine ns':>10} {'1st step':>9} {'cKDTree ns':>11} "
-            f"{'ratio':>6} {'peak B/agent':>13}")
+    head = (f"{'n':>9} {'d':>2} {'K':>2} {'engine ns':>10} {'cpu ns':>7} {'1st step':>9} "
+            f"{'cKDTree ns':>11} {'ratio':>6} {'peak B/agent':>13} {'rebuilds':>8}")
     print(head)
     print("-" * len(head))
     for d in (2, 3):
@@ -122,9 +129,10 @@ def main() -> None:
                     print(f"{n:>9} {d:>2} {k:>2} failed: {out.stderr.strip()[-300:]}")
                     continue
                 r = json.loads(out.stdout.strip().splitlines()[-1])
-                print(f"{n:>9} {d:>2} {k:>2} {r['engine_ns']:>10.1f} {r['first_step_ns']:>9.0f} "
-                      f"{r['ref_ns']:>11.1f} {r['ref_ns'] / r['engine_ns']:>6.1f} "
-                      f"{r['peak_bytes_per_agent']:>13.0f}", flush=True)
+                print(f"{n:>9} {d:>2} {k:>2} {r['engine_ns']:>10.1f} {r['engine_cpu_ns']:>7.1f} "
+                      f"{r['first_step_ns']:>9.0f} {r['ref_ns']:>11.1f} "
+                      f"{r['ref_ns'] / r['engine_ns']:>6.1f} {r['peak_bytes_per_agent']:>13.0f} "
+                      f"{r['rebuilds']:>8}", flush=True)
 
 
 if __name__ == "__main__":

@@ -168,3 +168,19 @@ def test_hundred_thousand_agents(tmp_path: Path) -> None:
     assert orthonormality_error(frame) < 1e-12
     theta = out["flock_contrast_per_step"].values
     assert theta[-1] < theta[0]  # alignment under way
+
+
+def test_large_scenario_matches_run_scenario() -> None:
+    from biosteer.scenarios.registry import builtin_text
+    from biosteer.scenarios.run import run_scenario
+    from biosteer.scenarios.spec import loads_scenario
+    from biosteer.simulate.large import run_large_scenario
+
+    sc = loads_scenario(builtin_text("tva-flocking"))
+    ref = run_scenario(sc)
+    out = run_large_scenario(sc)
+    assert_agree(ref, out, atol=1e-10)
+    assert out.attrs["scenario"] == ref.attrs["scenario"]
+    mmc = loads_scenario(builtin_text("mmc-pure"))
+    with pytest.raises(ValueError, match="law: the large engine runs the TVA law only"):
+        run_large_scenario(mmc)

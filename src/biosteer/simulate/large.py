@@ -39,15 +39,15 @@ IntArray = NDArray[np.int64]
 class LargeTVA:
     """The state of a large TVA flock and its step (kept in cell order internally).
 
-    Neighbours come from candidate lists (Verlet lists): at a rebuild every agent gets its
-    ``m`` nearest (``m = max(2K, K + 4)``) and the distance ``bound_i`` of the m-th, and the
-    state is re-sorted into the cells of the grid. Each step re-ranks the lists by the new
-    distances; a list is trusted only while its (K+1)-th distance is below ``bound_i -
-    delta_i - delta_max``, where ``delta_j`` is how far agent j strayed from its rebuild
-    position moved with the flock's mean drift: then no outsider can be nearer. A row that
-    cannot be proven is searched exactly on the rebuild grid (a rescue); the lists are rebuilt
-    when one step needs rescues for 1/32 of the rows or the rescues since the last rebuild
-    reach n/2. A flock too crowded for the grid uses the KD-tree.
+    Neighbours come from candidate lists (Verlet lists): at a rebuild every agent gets its ``m``
+    nearest (``m = 2K + 4`` in 2D, ``3K + 1`` in 3D) and the distance ``bound_i`` of the m-th, and
+    the state is re-sorted into the cells of the grid. Each step re-ranks the lists by the new
+    distances; a list is trusted only while its (K+1)-th distance is below ``bound_i - delta_i -
+    delta_max``, where ``delta_j`` is how far agent j strayed from its rebuild position moved with
+    the flock's mean drift: then no outsider can be nearer. A row that cannot be proven is searched
+    exactly on the rebuild grid (a rescue); the lists are rebuilt when one step needs rescues for
+    1/32 of the rows or the rescues since the last rebuild reach n/2. A flock too crowded for the
+    grid uses the KD-tree.
 
     Parameters
     ----------
@@ -106,7 +106,9 @@ class LargeTVA:
         return np.ascontiguousarray(np.asarray(self._speed_fn(t), dtype=float)[self.ids])
 
     def _width(self, k: int) -> int:
-        m = self.list_size if self.list_size is not None else max(2 * k, k + 4)
+        # measured on 10^6 agents: long enough lists that rebuilds stay rare
+        default = 2 * k + 4 if self.dim == 2 else 3 * k + 1
+        m = self.list_size if self.list_size is not None else default
         return int(min(max(m, k + 1), self.n - 1))
 
     def _resort(self, order: IntArray) -> None:
@@ -375,3 +377,33 @@ def run_large_tva(
     if isinstance(rec, _Zarr):
         return rec.finish(meta, extra=traces)
     return rec.finish(meta).merge(traces)
+
+
+def run_large_scenario(
+    sc: Any,
+    *,
+    progress: ProgressFn | None = None,
+    store: str | Path | None = None,
+    decimate: int = 1,
+    groups: bool = True,
+    attrs: Mapping[str, Any] | None = None,
+) -> xr.Dataset:
+    """Run a TVA ``biosteer.scenarios.spec.Scenario`` on the large-flock engine.
+
+    The counterpart of ``biosteer.scenarios.run.run_scenario`` (same initial state, speeds,
+    time grid and attributes) for ``biosteer run --engine large``. The scenario layer is
+    imported here, lazily: ``run_scenario`` cannot import this engine's numba kernels eagerly.
+    """
+    from biosteer.scenarios.run import build_initial, build_speed
+    from biosteer.simulate.engine import n_steps_for
+
+    if not isinstance(sc.law_params, TVAParams):
+        raise ValueError(f"law: the large engine runs the TVA law only, got {sc.law!r}")
+    initial = build_initial(sc)
+    meta = {"scenario": sc.to_toml(), "scenario_name": sc.name, "law": sc.law}
+    meta.update(attrs or {})
+    return run_large_tva(
+        initial, sc.law_params, dt=sc.dt, steps=n_steps_for(sc.duration, sc.dt),
+        speed=build_speed(sc), record_every=sc.record_every, store=store, decimate=decimate,
+        groups=groups, progress=progress, attrs=meta,
+    )

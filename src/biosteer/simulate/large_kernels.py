@@ -220,15 +220,11 @@ def tva_controls(position, frame, speed, ids, lists, bound, ref, shift, dmax, sl
     return sums
 
 
-@nb.njit(cache=True, error_model="numpy")
-def _sinc(a):
-    return math.sin(a) / a if a != 0.0 else 1.0
-
-
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def exact_step_inplace(position, frame, speed, curvature, dt, ref, shift, nchunk):
-    """``biosteer.geometry.exact_step`` for every slot (its formulas, in its order), updating
-    ``position`` and ``frame`` in place.
+    """``biosteer.geometry.exact_step`` for every slot, updating ``position`` and ``frame`` in
+    place. ``cos a``, ``sinc a`` and ``(1 - cos a) / a^2`` come from the half angle (one sine,
+    one cosine), equal to ``exact_step``'s values to round-off.
 
     Returns ``max_j |position_j - ref_j - shift|`` after the step (m; 0 when ``ref`` is
     empty): how far the agents strayed from the reference positions moved by ``shift``.
@@ -238,15 +234,18 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, shift, nchunk
     per = (n + nchunk - 1) // nchunk
     far = np.zeros(nchunk)
     track = ref.shape[0] == n
-    for ch in nb.prange(nchunk):
-        for i in range(ch * per, min(n, (ch + 1) * per)):
+    for chunk in nb.prange(nchunk):
+        for i in range(chunk * per, min(n, (chunk + 1) * per)):
             length = speed[i] * dt
             u = curvature[i, 0]
             v = curvature[i, 1] if d == 3 else 0.0
             a = math.sqrt(u * u + v * v) * length if d == 3 else u * length
-            c = math.cos(a)
-            ls = length * _sinc(a)
-            half = _sinc(0.5 * a)
+            # one sine and one cosine of the half angle give cos a, sinc a and f(a)
+            sh = math.sin(0.5 * a)
+            ch = math.cos(0.5 * a)
+            half = sh / (0.5 * a) if a != 0.0 else 1.0
+            c = 1.0 - 2.0 * sh * sh
+            ls = length * half * ch
             lf = length * length * 0.5 * half * half
             if d == 2:
                 x0, x1 = frame[i, 0, 0], frame[i, 0, 1]
@@ -275,5 +274,5 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, shift, nchunk
                 for b in range(d):
                     e = position[i, b] - ref[i, b] - shift[b]
                     sq += e * e
-                far[ch] = max(far[ch], math.sqrt(sq))
-    return far.max()
+                far[chunk] = max(far[chunk], sq)
+    return math.sqrt(far.max())
