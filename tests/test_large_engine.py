@@ -44,6 +44,9 @@ def test_agrees_with_simulate(d: int, k: int) -> None:
     ref = simulate(make_tva(params), initial, dt=0.04, steps=150, record_every=10)
     out = run_large_tva(initial, params, dt=0.04, steps=150, record_every=10)
     assert_agree(ref, out)
+    # the shortest lists fail often: rescues and rebuilds give the same run
+    assert_agree(ref, run_large_tva(initial, params, dt=0.04, steps=150, record_every=10,
+                                    list_size=k + 1))
     np.testing.assert_allclose(out["flock_contrast_per_step"].values[::10],
                                ref["flock_contrast"].values, atol=1e-12)
     np.testing.assert_allclose(out["polarization_per_step"].values[::10],
@@ -184,3 +187,24 @@ def test_large_scenario_matches_run_scenario() -> None:
     mmc = loads_scenario(builtin_text("mmc-pure"))
     with pytest.raises(ValueError, match="law: the large engine runs the TVA law only"):
         run_large_scenario(mmc)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_rescues_and_rebuilds_stay_exact(d: int) -> None:
+    """Fast, barely aligning agents outrun their candidate lists: rows that cannot be proven
+    are rescued and the lists rebuilt, and every step's neighbours are still the reference's."""
+    rng = np.random.default_rng(d)
+    n, k = 300, 5
+    initial = AgentState(rng.uniform(0, 8, (n, d)), random_frames(n, d, rng),
+                         rng.uniform(0.5, 1.5, n))
+    engine = LargeTVA(initial, TVAParams(k=k, mu=0.05), 0.04, list_size=k + 2)
+    unproven = 0.0
+    for _ in range(80):
+        unproven += engine.compute_controls(keep=True)["unproven"]
+        state, controls = engine.snapshot(groups=False)
+        index, _ = knn(state.position, k + 1)
+        used = controls.diagnostics["neighbours"].values
+        np.testing.assert_array_equal(used[:, :k], index[:, :k])
+        engine.advance()
+    assert unproven > 0
+    assert engine.rebuilds >= 3

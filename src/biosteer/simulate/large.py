@@ -14,6 +14,7 @@ per-step traces ``flock_contrast_per_step``, ``polarization_per_step`` and
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -118,9 +119,9 @@ class LargeTVA:
         self.speed = self.speed[order]
         self.ids = self.ids[order]
         if self.lists.shape[0] == self.n:
-            inverse = np.empty(self.n, dtype=np.int32)
-            inverse[order] = self._arange
-            self.lists = inverse[self.lists[order]]
+            from biosteer.simulate import large_kernels as lk
+
+            self.lists = lk.permute_lists(self.lists, order)
 
     def _rebuild(self, k: int) -> None:
         """New candidate lists on a grid of the current positions (or the KD-tree mode)."""
@@ -131,13 +132,17 @@ class LargeTVA:
         same = self.lists.shape == (n, m)
         finite = self.bound[np.isfinite(self.bound)] if same else self.bound[:0]
         estimate = float(finite.mean()) if finite.size else None
+        self._grid = None
         grid = adaptive_grid(self.position, m, estimate, cell_scale=self.cell_scale)
-        self._grid = grid
         self._kd_tree = grid.crowded
         if grid.crowded:
+            self._grid = grid
             self.lists = np.empty((0, 1), dtype=np.int32)
             return
         self._resort(grid.cell_items)
+        # after the re-sort the cells hold consecutive slots: keep the grid without its items
+        grid = replace(grid, cell_items=self._arange)
+        self._grid = grid
         warm = self.lists if same else np.empty((0, m), dtype=np.int32)
         if not same:
             self.lists = np.empty((n, m), dtype=np.int32)
@@ -146,6 +151,7 @@ class LargeTVA:
         lk.build_lists(self.position, self.ids, grid.cell_start, self._arange, spec.origin,
                        spec.dims, spec.inv_h, spec.margin, warm, self.lists, self.bound,
                        gk.n_chunks(n))
+        self.ref = np.empty((0, self.dim))
         self.ref = self.position.copy()
         self._ref_scale = float(np.abs(self.ref).max())
         self.shift = np.zeros(3)
@@ -195,14 +201,15 @@ class LargeTVA:
         fallback = np.empty(size, dtype=np.bool_)
         defined = np.empty(size, dtype=np.bool_)
         extra = np.empty(size, dtype=np.int64)
+        chosen = np.empty((size, k), dtype=np.int64)
         slop = 1e-12 * (1.0 + self._ref_scale + float(np.abs(self.shift).max()) + self.dmax)
         spec = grid.spec
         sums = lk.tva_controls(
             self.position, self.frame, self.speed, self.ids, self.lists, self.bound, self.ref,
             self.shift, self.dmax, slop, k, float(self.params.mu),
             float(self.params.fallback_tol), grid.cell_start, self._arange, spec.origin,
-            spec.dims, spec.inv_h, spec.margin, self.curvature, keep, theta, fallback, defined,
-            extra, gk.n_chunks(n),
+            spec.dims, spec.inv_h, spec.margin, self.curvature, keep, chosen, theta, fallback,
+            defined, extra, gk.n_chunks(n),
         ).sum(axis=0)
         # a rescue costs about what rebuilding one list costs: rebuild once the rescues since
         # the last rebuild add up to half a rebuild, or one step needs many of them
@@ -217,8 +224,8 @@ class LargeTVA:
             "unproven": float(sums[1]),
         }
         if keep:
-            self._diag = {"theta": theta, "fallback": fallback, "defined": defined,
-                          "extra": extra, "summary": summary}
+            self._diag = {"chosen": chosen, "theta": theta, "fallback": fallback,
+                          "defined": defined, "extra": extra, "summary": summary}
         return summary
 
     def advance(self) -> None:
@@ -258,7 +265,7 @@ class LargeTVA:
         curvature[ids] = self.curvature
         dg = self._diag
         used = np.full((n, self.params.k_max + 1), -1, dtype=np.int64)
-        used[ids, :k] = ids[self.lists[:, :k]]
+        used[ids, :k] = ids[dg["chosen"]]
         rows = np.nonzero(dg["extra"] >= 0)[0]
         used[ids[rows], k] = ids[dg["extra"][rows]]
 

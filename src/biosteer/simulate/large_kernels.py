@@ -26,6 +26,22 @@ N_SUMS = 9
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
+def permute_lists(lists, order):
+    """Lists after the slots are permuted (new slot ``s`` = old slot ``order[s]``), in one
+    pass and one new array: row ``s`` is old row ``order[s]`` with every slot renumbered."""
+    n, m = lists.shape
+    inverse = np.empty(n, dtype=lists.dtype)
+    for s in nb.prange(n):
+        inverse[order[s]] = s
+    out = np.empty_like(lists)
+    for s in nb.prange(n):
+        row = order[s]
+        for t in range(m):
+            out[s, t] = inverse[lists[row, t]]
+    return out
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
 def build_lists(position, ids, cell_start, cell_items, origin, dims, inv_h, margin, warm,
                 lists, bound, nchunk):
     """Candidate lists: the ``m`` nearest of every slot (``lists`` (n, m), written) and
@@ -52,8 +68,8 @@ def build_lists(position, ids, cell_start, cell_items, origin, dims, inv_h, marg
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def tva_controls(position, frame, speed, ids, lists, bound, ref, shift, dmax, slop, k, mu, tol,
-                 cell_start, cell_items, origin, dims, inv_h, margin, curvature, keep, theta,
-                 fallback, defined, extra, nchunk):
+                 cell_start, cell_items, origin, dims, inv_h, margin, curvature, keep, chosen,
+                 theta, fallback, defined, extra, nchunk):
     """Exact neighbours from the candidate lists, and the TVA law (Algorithm 1), every slot.
 
     Parameters
@@ -70,8 +86,9 @@ def tva_controls(position, frame, speed, ids, lists, bound, ref, shift, dmax, sl
     cell_start, cell_items, origin, dims, inv_h, margin : the grid of ``ref``, searched for
         a row whose list cannot be proven to hold its K + 1 nearest.
     curvature : (n, d - 1) float, 1/m, written.
-    keep : bool, also write ``theta`` (n,) (contrast), ``fallback`` (n,), ``defined`` (n,)
-        and ``extra`` (n,) (the (K+1)-th slot where Algorithm 1 used it, else -1).
+    keep : bool, also write ``chosen`` (n, K) (the K nearest slots), ``theta`` (n,)
+        (contrast), ``fallback`` (n,), ``defined`` (n,) and ``extra`` (n,) (the (K+1)-th slot
+        where Algorithm 1 used it, else -1).
     nchunk : int, work units.
 
     Returns
@@ -204,6 +221,8 @@ def tva_controls(position, frame, speed, ids, lists, bound, ref, shift, dmax, sl
             vel1 += speed[i] * t1
             vel2 += speed[i] * t2
             if keep:
+                for t in range(k):
+                    chosen[i, t] = sl[t]
                 theta[i] = contrast
                 fallback[i] = fell_back
                 defined[i] = ok
