@@ -121,3 +121,47 @@ def test_run_command_records_the_viewer_stream(tmp_path: Path) -> None:
                                        "--no-figures", "--out", str(tmp_path), "--rrd", str(rrd)])
     assert result.exit_code == 0, result.output
     assert rrd.exists() and rrd.stat().st_size > 10_000
+
+
+SERVE = """
+import time
+from biosteer.runtime.viewer import RerunViewer
+viewer = RerunViewer(["a", "b"], serve=True)
+print(viewer.process.pid, flush=True)
+time.sleep(60)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.timeout(60)
+def test_viewer_server_never_outlives_its_process(tmp_path: Path) -> None:
+    import signal
+    import sys
+
+    viewer = RerunViewer(["a"], serve=True)
+    pid = viewer.process.pid if viewer.process is not None else -1
+    assert _alive(pid)
+    viewer.close()
+    assert not _alive(pid)
+    # and when the streaming process is SIGKILLed, its server goes too
+    proc = subprocess.Popen([sys.executable, "-c", SERVE], stdout=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        assert proc.stdout is not None
+        server = int(proc.stdout.readline())
+        assert _alive(server)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        end = time.monotonic() + 10
+        while _alive(server) and time.monotonic() < end:
+            time.sleep(0.1)
+        assert not _alive(server)
+    finally:
+        stop(proc)

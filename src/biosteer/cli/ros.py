@@ -49,7 +49,7 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: float | None,
     Every robot gets a zero command when the run ends, on Ctrl-C, SIGTERM or any error.
     Exit code 3: every pose was lost (e.g. the motion capture or test-bed died).
     """
-    from biosteer.runtime.deploy import LostPoses, TimingSummary, deploy
+    from biosteer.runtime.deploy import LostPoses, deploy
     from biosteer.runtime.lab import load_lab
     from biosteer.runtime.safety import Shutdown
 
@@ -58,6 +58,13 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: float | None,
     viewer = _viewer(spec.names, view, rrd)
     try:
         ds = deploy(spec, duration=duration, log_path=log_path, viewer=viewer)
+        _summarise(ds)
+        if out is not None:
+            from biosteer.io.netcdf import save_result
+
+            click.echo(str(save_result(ds, out)))
+        if view:
+            _serve_until_interrupted()
     except LostPoses as err:
         click.echo(f"deploy: {err}", err=True)
         sys.exit(3)
@@ -68,7 +75,12 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: float | None,
         raise click.ClickException(str(err)) from None
     finally:
         if viewer is not None:
-            viewer.close(keep_serving=False)
+            viewer.close()
+
+
+def _summarise(ds: Any) -> None:
+    from biosteer.runtime.deploy import TimingSummary
+
     for line in TimingSummary.of(ds).lines():
         click.echo(line)
     final = [f"polarization {float(ds['polarization'].values[-1]):.4f}"]
@@ -77,10 +89,24 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: float | None,
     if "n_groups" in ds:
         final.append(f"groups {int(ds['n_groups'].values[-1])}")
     click.echo("final " + ", ".join(final))
-    if out is not None:
-        from biosteer.io.netcdf import save_result
 
-        click.echo(str(save_result(ds, out)))
+
+def _serve_until_interrupted() -> None:
+    """Keep the viewer up until SIGINT or SIGTERM."""
+    import time
+
+    def handler(_signum: int, _frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    click.echo("viewer: still serving, Ctrl-C to stop", err=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @click.command("testbed")
@@ -145,8 +171,6 @@ def log2nc_cmd(log: Path, out: Path | None) -> None:
 def replay(ds: Any, view: bool, rrd: Path | None) -> None:
     """Stream a results Dataset to the viewer (``biosteer run --view``); with ``view``, keep
     serving on 127.0.0.1 until Ctrl-C."""
-    import time
-
     names = [f"a{i}" for i in range(ds.sizes["agent"])]
     viewer = _viewer(names, view, rrd)
     if viewer is None:
@@ -154,10 +178,6 @@ def replay(ds: Any, view: bool, rrd: Path | None) -> None:
     try:
         viewer.log_dataset(ds)
         if view:
-            click.echo("viewer: serving, Ctrl-C to stop", err=True)
-            while True:
-                time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
+            _serve_until_interrupted()
     finally:
         viewer.close()

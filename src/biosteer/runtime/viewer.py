@@ -14,7 +14,10 @@ point y down, so the world ENU frame reads as a map with north up), ``metrics/th
 
 from __future__ import annotations
 
+import contextlib
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -61,7 +64,16 @@ def free_port() -> int:
 
 
 def rerun_executable() -> str:
-    """The ``rerun`` CLI installed with rerun-sdk (next to this Python, else on PATH)."""
+    """The ``rerun`` viewer binary of rerun-sdk (``rerun_cli/rerun``; else the ``rerun``
+    command next to this Python or on PATH). The binary itself, not the Python wrapper that
+    execs it as a grandchild, so that stopping the child stops the server."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin is not None:
+        binary = Path(spec.origin).with_name("rerun")
+        if binary.exists():
+            return str(binary)
     local = Path(sys.executable).with_name("rerun")
     if local.exists():
         return str(local)
@@ -70,6 +82,15 @@ def rerun_executable() -> str:
         raise FileNotFoundError("viewer: the `rerun` command of rerun-sdk is not installed "
                                 "(pip install 'biosteer[viewer]')")
     return found
+
+
+def _die_with_parent() -> None:
+    """In the child before exec (Linux): SIGTERM it when this process dies, even by SIGKILL."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGTERM))
 
 
 def _wait_port(port: int, timeout: float, proc: subprocess.Popen[bytes]) -> None:
@@ -118,7 +139,8 @@ class RerunViewer:
             cmd = [rerun_executable(), "--serve-web", "--bind", "127.0.0.1",
                    "--port", str(self.grpc_port), "--web-viewer-port", str(self.web_port)]
             self.process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL,
-                                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                            start_new_session=True, preexec_fn=_die_with_parent)
             try:
                 _wait_port(self.grpc_port, 30.0, self.process)
             except BaseException:
@@ -198,13 +220,17 @@ class RerunViewer:
                            None if pol is None else float(pol[k]))
 
     def _kill(self) -> None:
-        if self.process is not None and self.process.poll() is None:
-            self.process.terminate()
+        """Stop the viewer server's whole process group."""
+        if self.process is None or self.process.poll() is not None:
+            return
+        for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.process.pid, sig)
             try:
-                self.process.wait(5)
+                self.process.wait(wait)
+                return
             except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(5)
+                continue
 
     def close(self, keep_serving: bool = False) -> None:
         """Flush the stream; stop the served viewer unless ``keep_serving``."""
