@@ -1,8 +1,8 @@
 """Animations of runs: robots as discs with heading ticks and fading trails, MP4 or GIF.
 
-Frames are drawn once on a matplotlib Agg canvas (artists updated in place, no re-layout)
-and piped to the ``ffmpeg`` that imageio-ffmpeg ships (FIELD-NOTES: no system ffmpeg
-needed); without imageio-ffmpeg, Pillow writes a GIF instead.
+The axes are drawn once on a matplotlib Agg canvas; each frame restores them and draws only
+the moving artists (blitting), then the frame is piped to the ``ffmpeg`` that imageio-ffmpeg
+ships (FIELD-NOTES: no system ffmpeg needed); without imageio-ffmpeg, Pillow writes a GIF.
 """
 
 from __future__ import annotations
@@ -64,10 +64,14 @@ def animate_run(ds: xr.Dataset, path: str | Path, *, fps: float = 15.0, frames: 
     ticks = [ax.plot([], [], "-", color="k", lw=1.0)[0] for _ in range(n)]
     bodies = [ax.add_patch(Circle((0, 0), r, fc=c, ec="k", alpha=0.7)) for c in colours]
     predator = ax.add_patch(Circle((0, 0), r, fc="0.2", ec="k")) if pred is not None else None
-    title = ax.set_title("")
+    title = ax.set_title(" ")
     fig.tight_layout()
     canvas = fig.canvas
+    moving = [*trails, *ticks, *bodies, title] + ([predator] if predator is not None else [])
+    for artist in moving:
+        artist.set_animated(True)
     canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
     width, height = canvas.get_width_height()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     writer, out = _writer(Path(path), (width, height), fps)
@@ -84,7 +88,9 @@ def animate_run(ds: xr.Dataset, path: str | Path, *, fps: float = 15.0, frames: 
         if predator is not None and pred is not None:
             predator.center = (pred[k, 0], pred[k, 1])
         title.set_text(f"{ds.attrs.get('scenario_name', '')}  t = {t[k]:.1f} s")
-        canvas.draw()
+        canvas.restore_region(background)
+        for artist in moving:
+            ax.draw_artist(artist)
         frame = np.asarray(canvas.buffer_rgba())[..., :3]
         if writer is not None:
             writer.send(np.ascontiguousarray(frame).tobytes())
