@@ -69,9 +69,9 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
     # load the cached kernels on a small flock first, so that timing excludes compilation
     warm = LargeTVA(make_flock(200, d, layout, seed=1), params, dt)
     warm.step()
+    warm._rebuild(k)  # the re-sort kernels too
     warm.step()
     initial = make_flock(n, d, layout)
-    tracemalloc.start()
     engine = LargeTVA(initial, params, dt)
     t0 = time.perf_counter()
     engine.step()  # cold search (no previous neighbours)
@@ -83,8 +83,18 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
         engine.step()
     t_engine = (time.perf_counter() - t0) / steps
     c_engine = (time.process_time() - c0) / steps
+    rebuilds = engine.rebuilds
+    del engine
+    # memory in a run of its own: tracemalloc slows every allocation down
+    tracemalloc.start()
+    engine = LargeTVA(initial, params, dt)
+    for _ in range(3):
+        engine.step()
+    engine._rebuild(k)
+    engine.step()
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
+    del engine
     state = initial
     reference_step(state, params, dt)
     t0 = time.perf_counter()
@@ -92,7 +102,7 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
         state = reference_step(state, params, dt)
     t_ref = (time.perf_counter() - t0) / ref_steps
     return {"n": n, "d": d, "k": k, "engine_ns": t_engine / n * 1e9,
-            "engine_cpu_ns": c_engine / n * 1e9, "rebuilds": engine.rebuilds,
+            "engine_cpu_ns": c_engine / n * 1e9, "rebuilds": rebuilds,
             "first_step_ns": t_first / n * 1e9, "ref_ns": t_ref / n * 1e9,
             "peak_bytes_per_agent": peak / n, "steps": steps, "ref_steps": ref_steps}
 

@@ -31,16 +31,16 @@ PRUNE_SLACK = 1e-12
 
 
 @nb.njit(cache=True, error_model="numpy")
-def bin_agents(position, origin, inv_h, dims, cell_start, cell_items):
+def bin_agents(position, origin, inv_h, dims, cell_start, cell_items, cell_of):
     """Counting sort of the agents into cells; returns ``sum_c count_c^2`` (occupancy seen).
 
     position : (n, d) float; origin : (3,) float; inv_h : float, 1/m; dims : (3,) int;
-    cell_start : (prod(dims) + 1,) int, written; cell_items : (n,) int, written.
+    cell_start : (prod(dims) + 1,) int, written; cell_items : (n,) int, written;
+    cell_of : (n,) int, scratch (allocated by the caller, so that memory is accounted for).
     """
     n, d = position.shape
     ncells = cell_start.shape[0] - 1
     cell_start[:] = 0
-    cell_of = np.empty(n, dtype=np.int64)
     for i in range(n):
         c = 0
         for a in range(3):

@@ -113,15 +113,18 @@ class LargeTVA:
         return int(min(max(m, k + 1), self.n - 1))
 
     def _resort(self, order: IntArray) -> None:
-        """Permute the state so that slot ``s`` holds what slot ``order[s]`` held."""
-        self.position = self.position[order]
-        self.frame = self.frame[order]
-        self.speed = self.speed[order]
-        self.ids = self.ids[order]
-        if self.lists.shape[0] == self.n:
-            from biosteer.simulate import large_kernels as lk
+        """Permute the state so that slot ``s`` holds what slot ``order[s]`` held (in place:
+        a re-sort must not double the memory of a million-agent flock)."""
+        from biosteer.simulate import large_kernels as lk
 
-            self.lists = lk.permute_lists(self.lists, order)
+        n = self.n
+        visited = np.empty(n, dtype=np.bool_)
+        for rows in (self.position, self.frame.reshape(n, -1), self.speed.reshape(n, 1),
+                     self.ids.reshape(n, 1)):
+            lk.permute_rows(rows, order, visited)
+        if self.lists.shape[0] == n:
+            lk.permute_rows(self.lists, order, visited)
+            lk.renumber(self.lists, order, np.empty(n, dtype=self.lists.dtype))
 
     def _rebuild(self, k: int) -> None:
         """New candidate lists on a grid of the current positions (or the KD-tree mode)."""
@@ -130,8 +133,9 @@ class LargeTVA:
 
         n, m = self.n, self._width(k)
         same = self.lists.shape == (n, m)
-        finite = self.bound[np.isfinite(self.bound)] if same else self.bound[:0]
-        estimate = float(finite.mean()) if finite.size else None
+        estimate = None
+        if same and np.isfinite(self.bound).any():
+            estimate = float(np.mean(self.bound, where=np.isfinite(self.bound)))
         self._grid = None
         grid = adaptive_grid(self.position, m, estimate, cell_scale=self.cell_scale)
         self._kd_tree = grid.crowded
@@ -146,6 +150,7 @@ class LargeTVA:
         warm = self.lists if same else np.empty((0, m), dtype=np.int32)
         if not same:
             self.lists = np.empty((n, m), dtype=np.int32)
+        self.bound = np.empty(0)
         self.bound = np.empty(n)
         spec = grid.spec
         lk.build_lists(self.position, self.ids, grid.cell_start, self._arange, spec.origin,

@@ -25,20 +25,38 @@ import numba as nb  # noqa: E402  (the cache folder must be set before numba is 
 N_SUMS = 9
 
 
+@nb.njit(cache=True, error_model="numpy")
+def permute_rows(rows, order, visited):
+    """Row ``s`` of ``rows`` (n, w) becomes old row ``order[s]``, in place, cycle by cycle:
+    no second copy of the array (``visited`` (n,) bool is scratch)."""
+    n, w = rows.shape
+    visited[:] = False
+    held = np.empty(w, dtype=rows.dtype)
+    for start in range(n):
+        if visited[start]:
+            continue
+        held[:] = rows[start]
+        s = start
+        while True:
+            visited[s] = True
+            src = order[s]
+            if src == start:
+                rows[s, :] = held
+                break
+            rows[s, :] = rows[src, :]
+            s = src
+
+
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def permute_lists(lists, order):
-    """Lists after the slots are permuted (new slot ``s`` = old slot ``order[s]``), in one
-    pass and one new array: row ``s`` is old row ``order[s]`` with every slot renumbered."""
+def renumber(lists, order, inverse):
+    """Slots in ``lists`` renumbered after the permutation ``order`` (new s = old order[s]);
+    ``inverse`` (n,) is scratch of the lists' dtype."""
     n, m = lists.shape
-    inverse = np.empty(n, dtype=lists.dtype)
     for s in nb.prange(n):
         inverse[order[s]] = s
-    out = np.empty_like(lists)
     for s in nb.prange(n):
-        row = order[s]
         for t in range(m):
-            out[s, t] = inverse[lists[row, t]]
-    return out
+            lists[s, t] = inverse[lists[s, t]]
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
