@@ -10,7 +10,15 @@ import numpy as np
 import pytest
 
 from biosteer.runtime.mcap_log import log_to_dataset, read_ticks
-from test_ros_procs import BIOSTEER, lab_args, probe_poses, running, stop, wait_for
+from test_ros_procs import (  # noqa: F401 - domain_fixture is the `domain` fixture
+    BIOSTEER,
+    domain_fixture,
+    lab_args,
+    probe_poses,
+    running,
+    stop,
+    wait_for,
+)
 
 PERIOD = 1.0 / 25.0
 
@@ -18,8 +26,7 @@ PERIOD = 1.0 / 25.0
 @pytest.mark.slow
 @pytest.mark.timeout(150)
 def test_faulty_pose_stream_never_yields_nan_and_stops_only_the_blind_robot(
-        tmp_path: Path) -> None:
-    domain = 121
+        tmp_path: Path, domain: int) -> None:
     faults = ["testbed.faults.drop=0.3", "testbed.faults.delay=0.03",
               "testbed.faults.duplicate=0.1", "testbed.faults.reorder=0.1",
               "testbed.faults.nan=0.05", 'testbed.faults.blackout=[["p3", 5.0, 7.0]]']
@@ -57,8 +64,7 @@ def test_faulty_pose_stream_never_yields_nan_and_stops_only_the_blind_robot(
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_killing_testbed_stops_the_loop_safely(tmp_path: Path) -> None:
-    domain = 122
+def test_killing_testbed_stops_the_loop_safely(tmp_path: Path, domain: int) -> None:
     mcap = tmp_path / "lost.mcap"
     with running([BIOSTEER, "testbed", *lab_args(domain), "--duration", "60"], domain,
                  tmp_path / "testbed.log") as testbed, \
@@ -80,8 +86,8 @@ def test_killing_testbed_stops_the_loop_safely(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(150)
-def test_sigkilled_deploy_leaves_robots_stopped_and_its_log_readable(tmp_path: Path) -> None:
-    domain = 123
+def test_sigkilled_deploy_leaves_robots_stopped_and_its_log_readable(
+        tmp_path: Path, domain: int) -> None:
     mcap = tmp_path / "killed.mcap"
     with running([BIOSTEER, "testbed", *lab_args(domain), "--duration", "60"], domain,
                  tmp_path / "testbed.log"), \
@@ -125,13 +131,12 @@ print("done", flush=True)
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_estop_topic_stops_every_robot_until_released(tmp_path: Path) -> None:
+def test_estop_topic_stops_every_robot_until_released(tmp_path: Path, domain: int) -> None:
     import subprocess
     import sys
 
     from test_ros_procs import dds_env
 
-    domain = 124
     mcap = tmp_path / "estop.mcap"
     with running([BIOSTEER, "testbed", *lab_args(domain), "--duration", "40"], domain,
                  tmp_path / "testbed.log"), \
@@ -158,10 +163,9 @@ def test_estop_topic_stops_every_robot_until_released(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_sonar_ranges_over_dds_trigger_the_avoidance_turn(tmp_path: Path) -> None:
+def test_sonar_ranges_over_dds_trigger_the_avoidance_turn(tmp_path: Path, domain: int) -> None:
     """Closely packed start (tva-flocking): the test-bed's Range messages reach the controller,
     which turns away at omega_sat = 50 deg/s."""
-    domain = 125
     mcap = tmp_path / "sonar.mcap"
     with running([BIOSTEER, "testbed", *lab_args(domain, 'testbed.initial="tva-flocking"'),
                   "--duration", "40"], domain, tmp_path / "testbed.log"), \

@@ -15,9 +15,17 @@ import pytest
 from biosteer.io.netcdf import load_result
 from biosteer.runtime.lab import load_lab
 from biosteer.runtime.mcap_log import log_to_dataset
-from test_ros_procs import BIOSTEER, CYCLONEDDS, LAB, dds_env, lab_args, running, wait_for
+from test_ros_procs import (  # noqa: F401 - domain_fixture is the `domain` fixture
+    BIOSTEER,
+    CYCLONEDDS,
+    LAB,
+    dds_env,
+    domain_fixture,
+    lab_args,
+    running,
+    wait_for,
+)
 
-DOMAIN = 111
 DURATION = 20.0
 
 
@@ -38,22 +46,22 @@ def _mean_heading(ds: object) -> float:
 
 @pytest.mark.slow
 @pytest.mark.timeout(180)
-def test_experiment_1_over_dds_matches_in_process(tmp_path: Path) -> None:
+def test_experiment_1_over_dds_matches_in_process(tmp_path: Path, domain: int) -> None:
     mcap = tmp_path / "run.mcap"
     out = tmp_path / "run.nc"
-    testbed = [BIOSTEER, "testbed", *lab_args(DOMAIN), "--duration", "60"]
+    testbed = [BIOSTEER, "testbed", *lab_args(domain), "--duration", "60"]
     rrd = tmp_path / "run.rrd"
-    deploy = [BIOSTEER, "deploy", *lab_args(DOMAIN), "--duration", str(DURATION),
+    deploy = [BIOSTEER, "deploy", *lab_args(domain), "--duration", str(DURATION),
               "--log", str(mcap), "--out", str(out), "--rrd", str(rrd)]
-    env = dds_env(DOMAIN)
-    with running(testbed, DOMAIN, tmp_path / "testbed.log"), \
-            running(deploy, DOMAIN, tmp_path / "deploy.log") as dep:
+    env = dds_env(domain)
+    with running(testbed, domain, tmp_path / "testbed.log"), \
+            running(deploy, domain, tmp_path / "deploy.log") as dep:
         wait_for(lambda: mcap.exists() and mcap.stat().st_size > 20_000, 60, "deploy to run")
         listing = subprocess.run(
-            [CYCLONEDDS, "ls", "-i", str(DOMAIN), "--runtime", "3s", "--suppress-progress-bar"],
+            [CYCLONEDDS, "ls", "-i", str(domain), "--runtime", "3s", "--suppress-progress-bar"],
             env=env, capture_output=True, text=True, timeout=30).stdout
         try:
-            echo = subprocess.run([CYCLONEDDS, "subscribe", "rt/p1/cmd_vel", "-i", str(DOMAIN)],
+            echo = subprocess.run([CYCLONEDDS, "subscribe", "rt/p1/cmd_vel", "-i", str(domain)],
                                   env=env, capture_output=True, text=True, timeout=6).stdout
         except subprocess.TimeoutExpired as err:  # subscribe never exits on its own
             echo = (err.stdout or b"").decode() if isinstance(err.stdout, bytes) else (
@@ -107,12 +115,11 @@ def test_experiment_1_over_dds_matches_in_process(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(180)
-def test_mmc_over_dds_log_compares_with_the_ideal(tmp_path: Path) -> None:
+def test_mmc_over_dds_log_compares_with_the_ideal(tmp_path: Path, domain: int) -> None:
     """Dissipative MMC on two robots over DDS; the log, converted, feeds the MMC analysis."""
     from biosteer.analysis.mmc_ideal import ideal_for
     from biosteer.analysis.mmc_metrics import comparison_summary
 
-    domain = 112
     lab = LAB.with_name("mmc-loopback.toml")
     mcap = tmp_path / "mmc.mcap"
     args = [str(lab), "--set", f"dds.domain_id={domain}"]

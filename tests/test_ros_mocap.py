@@ -9,6 +9,7 @@ import pytest
 
 from biosteer.runtime.lab import PoseSourceSpec
 from biosteer.runtime.mocap import MocapPoseSource, MovingMocap
+from test_ros_procs import domain_fixture  # noqa: F401 - the `domain` fixture
 
 
 def test_moving_source_tracks_bodies_and_ages_occluded_ones() -> None:
@@ -79,7 +80,7 @@ print(json.dumps({"ticks": t.ticks, "age_p99": t.pose_age_p99,
 
 
 @pytest.mark.timeout(90)
-def test_deploy_reads_poses_straight_from_motion_capture(tmp_path: object) -> None:
+def test_deploy_reads_poses_straight_from_motion_capture(domain: int) -> None:
     """The whole deploy path with poses from a (moving, occluding) motion-capture system."""
     import json
     import subprocess
@@ -87,7 +88,6 @@ def test_deploy_reads_poses_straight_from_motion_capture(tmp_path: object) -> No
 
     from test_ros_procs import LAB, ROOT, dds_env
 
-    domain = 131
     done = subprocess.run([sys.executable, "-c", DEPLOY_FROM_MOCAP, str(LAB), str(domain)],
                           env=dds_env(domain), capture_output=True, text=True, timeout=80,
                           cwd=ROOT)

@@ -2,11 +2,14 @@
 
 Every process runs on the loopback-only DDS configuration with the test's own domain id, in its
 own session, and is killed (whole process group) when the ``with`` block ends, even on failure.
+Domain ids are claimed with a lock file (``dds_domain`` fixture), so that test runs going on
+at the same time on one machine (two checkouts, a CI job) never share a domain.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import signal
 import subprocess
@@ -15,12 +18,46 @@ import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+import pytest
+
 from biosteer.runtime.dds import DdsConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "examples" / "lab" / "loopback.toml"
 BIOSTEER = str(Path(sys.executable).with_name("biosteer"))
 CYCLONEDDS = str(Path(sys.executable).with_name("cyclonedds"))
+
+
+DOMAINS = range(100, 233)
+"""DDS domain ids the tests may claim."""
+
+
+@contextlib.contextmanager
+def claim_domain() -> Iterator[int]:
+    """A DDS domain id no other process on this machine holds, for the ``with`` block."""
+    lock_dir = Path(os.environ.get("TMPDIR", "/tmp"))
+    for domain in DOMAINS:
+        handle = (lock_dir / f"biosteer-dds-domain-{domain}.lock").open("a")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        try:
+            yield domain
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+            handle.close()
+        return
+    raise RuntimeError(f"no free DDS domain id in {DOMAINS}")
+
+
+@pytest.fixture(name="domain")
+def domain_fixture() -> Iterator[int]:
+    """``domain``: a DDS domain id for one test, held until it ends (import this name into a
+    test module to use the fixture)."""
+    with claim_domain() as domain:
+        yield domain
 
 
 def dds_env(domain: int) -> dict[str, str]:
@@ -79,6 +116,11 @@ def test_running_cleans_up_its_process_group(tmp_path: Path) -> None:
                  tmp_path / "sleep.log") as proc:
         assert proc.poll() is None
     assert proc.poll() is not None
+
+
+def test_claimed_domains_are_exclusive() -> None:
+    with claim_domain() as first, claim_domain() as second:
+        assert first != second
 
 
 POSE_PROBE = """
