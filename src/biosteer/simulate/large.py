@@ -1,305 +1,32 @@
 """A fast TVA engine for large flocks (10^4 ... 10^6 agents), compiled with numba.
 
-One step is an exact K-nearest-neighbour search (``biosteer.neighbours.grid``), the TVA law
-with Algorithm 1's K + 1 fallback (``biosteer.laws.tva``) and the exact zero-order-hold step
-(``biosteer.geometry.exact_step``), fused in parallel kernels. Neighbours come from candidate
-lists that stay provably exact while the agents move little relative to the flock (see
-``LargeTVA``); the state is kept in cell order (agents near in space are near in memory) and
-re-sorted at each rebuild. Results agree with ``simulate(make_tva(params), ...)`` to
-round-off; the record has the same variables, plus the
-per-step traces ``flock_contrast_per_step``, ``polarization_per_step`` and
+One step is an exact K-nearest-neighbour search (``biosteer.neighbours.grid``), the TVA law with
+Algorithm 1's K + 1 fallback (``biosteer.laws.tva``) and the exact zero-order-hold step
+(``biosteer.geometry.exact_step``), fused in parallel kernels. Neighbours come from candidate lists
+that stay provably exact while the agents move little relative to the flock (see ``LargeTVA``); the
+state is kept in cell order (agents near in space are near in memory) and re-sorted at each rebuild.
+Results agree with ``simulate(make_tva(params), ...)`` to round-off; the record has the same
+variables, plus the per-step traces ``flock_contrast_per_step``, ``polarization_per_step`` and
 ``fallbacks_per_step`` on the ``step`` dimension (kept even when snapshots are decimated).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import xarray as xr
-from numpy.typing import NDArray
 
 from biosteer import __version__
 from biosteer.geometry.state import AgentState
-from biosteer.laws.base import Controls, Diagnostic
 from biosteer.laws.tva import TVAParams
-from biosteer.neighbours.graph import communication_groups
-from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid
-from biosteer.neighbours.knn import check_k, knn
 from biosteer.simulate.engine import ProgressFn
+from biosteer.simulate.large_engine import LargeTVA
 from biosteer.simulate.record import MemoryRecorder, Recorder
-from biosteer.simulate.speed import SpeedFn, as_speed_fn
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-
-
-class LargeTVA:
-    """The state of a large TVA flock and its step (kept in cell order internally).
-
-    Neighbours come from candidate lists (Verlet lists): at a rebuild every agent gets its ``m``
-    nearest (``m = 2K + 4`` in 2D, ``3K + 1`` in 3D) and the distance ``bound_i`` of the m-th, and
-    the state is re-sorted into the cells of the grid. Each step re-ranks the lists by the new
-    distances; a list is trusted only while its (K+1)-th distance is below ``bound_i - delta_i -
-    delta_max``, where ``delta_j`` is how far agent j strayed from its rebuild position moved with
-    the flock's mean drift: then no outsider can be nearer. A row that cannot be proven is searched
-    exactly on the rebuild grid (a rescue); the lists are rebuilt when one step needs rescues for
-    1/32 of the rows or the rescues since the last rebuild reach n/2. A flock too crowded for the
-    grid uses the KD-tree.
-
-    Parameters
-    ----------
-    initial : AgentState, 2D or 3D.
-    params : TVAParams (``k_schedule`` honoured).
-    dt : float, s, control period.
-    speed : None (keep ``initial.speed``) or anything ``simulate`` accepts, m/s.
-    list_size : int, optional, candidates per agent ``m`` (>= K + 1).
-    cell_scale : float, grid cell side over the mean m-th neighbour distance.
-    """
-
-    def __init__(self, initial: AgentState, params: TVAParams, dt: float, speed: object = None,
-                 *, list_size: int | None = None, cell_scale: float = CELL_SCALE) -> None:
-        if not dt > 0:
-            raise ValueError(f"dt: must be > 0, got {dt}")
-        n = initial.n
-        check_k(params.k_max, n, "k_schedule" if params.k_max != params.k else "k")
-        if list_size is not None and list_size < params.k_max + 1:
-            raise ValueError(f"list_size: must be >= K + 1 = {params.k_max + 1}, got {list_size}")
-        self.params, self.dt, self.cell_scale = params, float(dt), float(cell_scale)
-        self.list_size = list_size
-        self.n, self.dim = n, initial.dim
-        self._speed_fn: SpeedFn | None = None if speed is None else as_speed_fn(speed, n, dt)
-        self.t0 = float(initial.time)
-        self.steps_done = 0
-        self.position = np.ascontiguousarray(initial.position, dtype=np.float64).copy()
-        self.frame = np.ascontiguousarray(initial.frame, dtype=np.float64).copy()
-        self.ids = np.arange(n, dtype=np.int64)
-        self.speed = np.ascontiguousarray(initial.speed, dtype=np.float64).copy()
-        self.speed = self._speed_at(self.time)
-        self.curvature = np.zeros((n, self.dim - 1))
-        self._arange = np.arange(n, dtype=np.int64)
-        self.k = params.k_at(self.time)
-        self.lists = np.empty((0, 1), dtype=np.int32)
-        self.bound = np.empty(0)
-        self.ref = np.empty((0, self.dim))
-        self.shift = np.zeros(3)
-        self.dmax = 0.0
-        self._ref_scale = 0.0
-        self._grid: Grid | None = None
-        self._kd_tree = False
-        self._rebuild_due = True
-        self._rescued = 0.0
-        self._drift = np.zeros(3)
-        self.rebuilds = 0
-        self._diag: dict[str, Any] = {}
-
-    @property
-    def time(self) -> float:
-        """Time of the current state, s (``t0 + steps_done * dt``, as ``simulate`` counts)."""
-        return self.t0 + self.steps_done * self.dt
-
-    def _speed_at(self, t: float) -> FloatArray:
-        if self._speed_fn is None:
-            return self.speed
-        return np.ascontiguousarray(np.asarray(self._speed_fn(t), dtype=float)[self.ids])
-
-    def _width(self, k: int) -> int:
-        # measured on 10^6 agents: long enough lists that rebuilds stay rare
-        default = 2 * k + 4 if self.dim == 2 else 3 * k + 1
-        m = self.list_size if self.list_size is not None else default
-        return int(min(max(m, k + 1), self.n - 1))
-
-    def _resort(self, order: IntArray) -> None:
-        """Permute the state so that slot ``s`` holds what slot ``order[s]`` held (in place:
-        a re-sort must not double the memory of a million-agent flock)."""
-        from biosteer.simulate import large_kernels as lk
-
-        n = self.n
-        visited = np.empty(n, dtype=np.bool_)
-        for rows in (self.position, self.frame.reshape(n, -1), self.speed.reshape(n, 1),
-                     self.ids.reshape(n, 1)):
-            lk.permute_rows(rows, order, visited)
-        if self.lists.shape[0] == n:
-            lk.permute_rows(self.lists, order, visited)
-            lk.renumber(self.lists, order, np.empty(n, dtype=self.lists.dtype))
-
-    def _rebuild(self, k: int) -> None:
-        """New candidate lists on a grid of the current positions (or the KD-tree mode)."""
-        from biosteer.neighbours import grid_kernels as gk
-        from biosteer.simulate import large_kernels as lk
-
-        n, m = self.n, self._width(k)
-        same = self.lists.shape == (n, m)
-        estimate = None
-        if same and np.isfinite(self.bound).any():
-            estimate = float(np.mean(self.bound, where=np.isfinite(self.bound)))
-        self._grid = None
-        grid = adaptive_grid(self.position, m, estimate, cell_scale=self.cell_scale)
-        self._kd_tree = grid.crowded
-        if grid.crowded:
-            self._grid = grid
-            self.lists = np.empty((0, 1), dtype=np.int32)
-            return
-        self._resort(grid.cell_items)
-        # after the re-sort the cells hold consecutive slots: keep the grid without its items
-        grid = replace(grid, cell_items=self._arange)
-        self._grid = grid
-        warm = self.lists if same else np.empty((0, m), dtype=np.int32)
-        if not same:
-            self.lists = np.empty((n, m), dtype=np.int32)
-        self.bound = np.empty(0)
-        self.bound = np.empty(n)
-        spec = grid.spec
-        lk.build_lists(self.position, self.ids, grid.cell_start, self._arange, spec.origin,
-                       spec.dims, spec.inv_h, spec.margin, warm, self.lists, self.bound,
-                       gk.n_chunks(n))
-        self.ref = np.empty((0, self.dim))
-        self.ref = self.position.copy()
-        self._ref_scale = float(np.abs(self.ref).max())
-        self.shift = np.zeros(3)
-        self.dmax = 0.0
-        self._rebuild_due = False
-        self._rescued = 0.0
-        self.rebuilds += 1
-
-    def _kd_tree_lists(self, k: int) -> None:
-        """Lists of the K + 1 nearest from the reference KD-tree search (crowded flocks)."""
-        n, ids = self.n, self.ids
-        position = np.empty_like(self.position)
-        position[ids] = self.position
-        index, _ = knn(position, min(k + 1, n - 1))
-        slot_of = np.empty(n, dtype=np.int32)
-        slot_of[ids] = self._arange
-        self.lists = np.ascontiguousarray(slot_of[index[ids]])
-        self.bound = np.full(n, np.inf)
-        self.ref = self.position
-        self.shift = np.zeros(3)
-        self.dmax = 0.0
-
-    def compute_controls(self, keep: bool = False) -> dict[str, float]:
-        """Neighbours and TVA controls of the current state (sets ``curvature``).
-
-        Returns the step's flock summaries: ``flock_contrast``, ``polarization``,
-        ``fallbacks`` and ``unproven`` (rows searched on the grid) counts. With ``keep`` the
-        per-agent diagnostics are kept for ``snapshot``.
-        """
-        from biosteer.neighbours import grid_kernels as gk
-        from biosteer.simulate import large_kernels as lk
-
-        n, d = self.n, self.dim
-        k = self.params.k_at(self.time)
-        check_k(k, n)
-        if k != self.k:
-            self.k = k
-            self._rebuild_due = True
-        if self._rebuild_due or self._kd_tree:
-            self._rebuild(k)
-        if self._kd_tree:
-            self._kd_tree_lists(k)
-        grid = self._grid
-        assert grid is not None
-        size = n if keep else 0
-        theta = np.empty(size)
-        fallback = np.empty(size, dtype=np.bool_)
-        defined = np.empty(size, dtype=np.bool_)
-        extra = np.empty(size, dtype=np.int64)
-        chosen = np.empty((size, k), dtype=np.int64)
-        slop = 1e-12 * (1.0 + self._ref_scale + float(np.abs(self.shift).max()) + self.dmax)
-        spec = grid.spec
-        sums = lk.tva_controls(
-            self.position, self.frame, self.speed, self.ids, self.lists, self.bound, self.ref,
-            self.shift, self.dmax, slop, k, float(self.params.mu),
-            float(self.params.fallback_tol), grid.cell_start, self._arange, spec.origin,
-            spec.dims, spec.inv_h, spec.margin, self.curvature, keep, chosen, theta, fallback,
-            defined, extra, gk.n_chunks(n),
-        ).sum(axis=0)
-        # a rescue costs about what rebuilding one list costs: rebuild once the rescues since
-        # the last rebuild add up to half a rebuild, or one step needs many of them
-        self._rescued += float(sums[1])
-        if sums[1] * 32 > n or self._rescued * 2 > n:
-            self._rebuild_due = True
-        self._drift[:d] = sums[6:6 + d] / n
-        summary = {
-            "flock_contrast": float(sums[0]),
-            "polarization": float(np.linalg.norm(sums[3:3 + d] / n)),
-            "fallbacks": float(sums[2]),
-            "unproven": float(sums[1]),
-        }
-        if keep:
-            self._diag = {"chosen": chosen, "theta": theta, "fallback": fallback,
-                          "defined": defined, "extra": extra, "summary": summary}
-        return summary
-
-    def advance(self) -> None:
-        """Apply the current controls over one step of ``dt`` (exact step, in place)."""
-        from biosteer.neighbours import grid_kernels as gk
-        from biosteer.simulate import large_kernels as lk
-
-        # any common shift keeps the bound valid; the mean drift keeps delta_max small
-        shift = self.shift + self._drift * self.dt
-        ref = self.ref if not self._kd_tree else np.empty((0, self.dim))
-        self.dmax = float(lk.exact_step_inplace(self.position, self.frame, self.speed,
-                                                self.curvature, self.dt, ref, shift,
-                                                gk.n_chunks(self.n)))
-        self.shift = shift
-        self.steps_done += 1
-        self.speed = self._speed_at(self.time)
-
-    def step(self) -> dict[str, float]:
-        """``compute_controls`` then ``advance``; returns the summaries of the old state."""
-        summary = self.compute_controls()
-        self.advance()
-        return summary
-
-    def snapshot(self, groups: bool = True) -> tuple[AgentState, Controls]:
-        """The current state and controls in agent order, with ``tva_step_controls``'s
-        diagnostics (needs ``compute_controls(keep=True)`` on this state first)."""
-        if not self._diag:
-            raise RuntimeError("snapshot: call compute_controls(keep=True) first")
-        n, k, ids = self.n, self.k, self.ids
-        position = np.empty_like(self.position)
-        position[ids] = self.position
-        frame = np.empty_like(self.frame)
-        frame[ids] = self.frame
-        speed = np.empty(n)
-        speed[ids] = self.speed
-        curvature = np.empty_like(self.curvature)
-        curvature[ids] = self.curvature
-        dg = self._diag
-        used = np.full((n, self.params.k_max + 1), -1, dtype=np.int64)
-        used[ids, :k] = ids[dg["chosen"]]
-        rows = np.nonzero(dg["extra"] >= 0)[0]
-        used[ids[rows], k] = ids[dg["extra"][rows]]
-
-        def unsort(values: NDArray[Any]) -> NDArray[Any]:
-            out = np.empty_like(values)
-            out[ids] = values
-            return out
-
-        theta = unsort(dg["theta"])
-        diagnostics = {
-            "neighbours": Diagnostic(("agent", "k"), used,
-                                     {"long_name": "neighbours used (N_i), -1 = none"}),
-            "fallback": Diagnostic(("agent",), unsort(dg["fallback"]),
-                                   {"long_name": "Algorithm 1 used the K+1 neighbourhood"}),
-            "heading_defined": Diagnostic(("agent",), unsort(dg["defined"]),
-                                          {"long_name": "x_N defined (non-zero mean velocity)"}),
-            "contrast": Diagnostic(("agent",), theta, {"long_name": "Theta_i = 1 - x_i . x_N"}),
-            "flock_contrast": Diagnostic((), float(theta.sum()),
-                                         {"long_name": "Theta(t) = sum_i Theta_i"}),
-            "k_used": Diagnostic((), k, {"long_name": "neighbourhood size K in force"}),
-        }
-        if groups:
-            group = communication_groups(used)
-            diagnostics["group"] = Diagnostic(
-                ("agent",), group,
-                {"long_name": "connected component of the symmetrised K-NN graph"})
-            diagnostics["n_groups"] = Diagnostic((), int(group.max()) + 1,
-                                                 {"long_name": "number of groups"})
-        return AgentState(position, frame, speed, self.time), Controls(curvature, diagnostics)
+__all__ = ["TRACE_ATTRS", "LargeTVA", "run_large_scenario", "run_large_tva"]
 
 
 TRACE_ATTRS = {
