@@ -208,3 +208,22 @@ def test_rescues_and_rebuilds_stay_exact(d: int) -> None:
         engine.advance()
     assert unproven > 0
     assert engine.rebuilds >= 3
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_lattice_flock_with_ties_agrees(d: int) -> None:
+    """A lattice flock: most neighbour distances tie, and ties must break by index as in the
+    reference, step after step."""
+    side = 7 if d == 2 else 4
+    axes = [np.arange(side) * 0.5] * d
+    position = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, d)
+    n = len(position)
+    rng = np.random.default_rng(d)
+    tangent = np.tile(np.eye(d)[0], (n, 1)) + 0.3 * rng.normal(size=(n, d))
+    from biosteer.geometry.frames import frames_from_tangents
+
+    initial = AgentState(position, frames_from_tangents(tangent), np.full(n, 0.1))
+    params = TVAParams(k=4, mu=1.0)
+    ref = simulate(make_tva(params), initial, dt=0.04, steps=60, record_every=6)
+    out = run_large_tva(initial, params, dt=0.04, steps=60, record_every=6)
+    assert_agree(ref, out)
