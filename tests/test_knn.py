@@ -52,3 +52,23 @@ def test_groups_are_canonical():
     np.testing.assert_array_equal(communication_groups(nb), [0, 1, 1, 0, 2])
     pos = np.array([[0.0, 0], [0.1, 0], [5, 5], [5.1, 5]])
     np.testing.assert_array_equal(spatial_clusters(pos, 0.2), [0, 0, 1, 1])
+
+
+@pytest.mark.parametrize("n", [5, 64, 65, 500])
+def test_small_and_large_graph_searches_agree(n, rng):
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    nb = rng.integers(-1, n, size=(n, 1))
+    groups = communication_groups(nb)
+    keep = nb.ravel() >= 0
+    graph = coo_matrix((np.ones(keep.sum()), (np.arange(n)[keep], nb.ravel()[keep])), (n, n))
+    count, labels = connected_components(graph, directed=True, connection="weak")
+    assert groups.max() + 1 == count
+    # same partition, and labels numbered by each group's lowest agent index
+    for g in range(count):
+        members = np.nonzero(groups == g)[0]
+        assert len(set(labels[members])) == 1
+        assert (labels == labels[members[0]]).sum() == len(members)
+    firsts = [np.nonzero(groups == g)[0][0] for g in range(count)]
+    assert firsts == sorted(firsts)
