@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from biosteer.neighbours.knn import check_k, knn
+from biosteer.neighbours.numba_cache import kernel_threads
 
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
@@ -249,8 +250,9 @@ def grid_knn(
         warm[bad] = -1
     out_slot = np.empty((n, k), dtype=np.int64)
     out_dist = np.empty((n, k))
-    gk.knn_all(spos, order, cell_start, slots, spec.origin, spec.dims, spec.inv_h, spec.margin,
-               k, warm, out_slot, out_dist, gk.n_chunks(n))
+    with kernel_threads(n):
+        gk.knn_all(spos, order, cell_start, slots, spec.origin, spec.dims, spec.inv_h,
+                   spec.margin, k, warm, out_slot, out_dist, gk.n_chunks(n))
     index = np.empty((n, k), dtype=np.int64)
     distance = np.empty((n, k))
     index[order] = order[out_slot]

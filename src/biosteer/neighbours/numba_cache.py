@@ -1,4 +1,4 @@
-"""Where numba keeps its compiled kernels.
+"""numba settings for biosteer's kernels: where compiled kernels are cached, and threads.
 
 The grid search and the large-flock engine are compiled with ``cache=True``: a cold compile
 takes tens of seconds, a cached load well under a second. Numba writes the cache next to the
@@ -10,7 +10,13 @@ the user already chose one. Import this module before numba compiles any biostee
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+
+#: flocks smaller than this run the kernels on one thread: waking the other threads costs
+#: more than it saves (up to milliseconds per kernel when the cores are shared)
+SERIAL_BELOW = 20_000
 
 
 def user_cache_dir() -> Path:
@@ -40,3 +46,19 @@ def configure_cache() -> str | None:
     if config is not None:
         config.CACHE_DIR = str(folder)  # type: ignore[attr-defined]
     return str(folder)
+
+
+@contextmanager
+def kernel_threads(n: int) -> Iterator[None]:
+    """Inside the block, numba's parallel kernels use one thread when ``n < SERIAL_BELOW``."""
+    if n >= SERIAL_BELOW:
+        yield
+        return
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)

@@ -19,11 +19,11 @@ from biosteer.laws.tva import TVAParams
 from biosteer.neighbours.graph import communication_groups
 from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid
 from biosteer.neighbours.knn import check_k, knn
+from biosteer.neighbours.numba_cache import kernel_threads
 from biosteer.simulate.speed import SpeedFn, as_speed_fn
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
 
 class LargeTVA:
     """The state of a large TVA flock and its step (kept in cell order internally).
@@ -174,6 +174,10 @@ class LargeTVA:
         ``fallbacks`` and ``unproven`` (rows searched on the grid) counts. With ``keep`` the
         per-agent diagnostics are kept for ``snapshot``.
         """
+        with kernel_threads(self.n):
+            return self._compute_controls(keep)
+
+    def _compute_controls(self, keep: bool) -> dict[str, float]:
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_kernels as lk
 
@@ -223,6 +227,10 @@ class LargeTVA:
 
     def advance(self) -> None:
         """Apply the current controls over one step of ``dt`` (exact step, in place)."""
+        with kernel_threads(self.n):
+            self._advance()
+
+    def _advance(self) -> None:
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_kernels as lk
 
