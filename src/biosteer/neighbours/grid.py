@@ -127,7 +127,7 @@ def bin_flock(position: FloatArray, spec: GridSpec) -> tuple[IntArray, IntArray,
     cell_start = np.empty(spec.n_cells + 1, dtype=np.int64)
     cell_items = np.empty(n, dtype=np.int64)
     seen = gk.bin_agents(position, spec.origin, spec.inv_h, spec.dims, cell_start, cell_items,
-                         np.empty(n, dtype=np.int64))
+                         np.empty(n, dtype=np.int32 if spec.n_cells < 2**31 else np.int64))
     return cell_start, cell_items, float(seen) / max(n, 1)
 
 

@@ -64,14 +64,15 @@ class LargeTVA:
         self.steps_done = 0
         self.position = np.ascontiguousarray(initial.position, dtype=np.float64).copy()
         self.frame = np.ascontiguousarray(initial.frame, dtype=np.float64).copy()
-        self.ids = np.arange(n, dtype=np.int64)
+        self.ids = np.arange(n, dtype=np.int32 if n < 2**31 else np.int64)
         self.speed = np.ascontiguousarray(initial.speed, dtype=np.float64).copy()
         self.speed = self._speed_at(self.time)
         self.curvature = np.zeros((n, self.dim - 1))
         self._arange = np.arange(n, dtype=np.int64)
         self.k = params.k_at(self.time)
         self.lists = np.empty((0, 1), dtype=np.int32)
-        self.bound = np.empty(0)
+        self.bound = np.empty((0, 2))
+        self.tier = 1
         self.ref = np.empty((0, self.dim))
         self.shift = np.zeros(3)
         self.dmax = 0.0
@@ -100,6 +101,12 @@ class LargeTVA:
         m = self.list_size if self.list_size is not None else default
         return int(min(max(m, k + 1), self.n - 1))
 
+    def _tier(self, k: int, m: int) -> int:
+        """Entries re-ranked every step: halfway between K + 1 and m (the rest of the list
+        is read only when these cannot be proven)."""
+        kq = min(k + 1, self.n - 1)
+        return int(min(m, max(kq, (m + k + 1) // 2)))
+
     def _resort(self, order: IntArray) -> None:
         """Permute the state so that slot ``s`` holds what slot ``order[s]`` held (in place:
         a re-sort must not double the memory of a million-agent flock)."""
@@ -121,9 +128,12 @@ class LargeTVA:
 
         n, m = self.n, self._width(k)
         same = self.lists.shape == (n, m)
+        # the cell size follows the lists' radius (a sample is enough, and allocates little)
         estimate = None
-        if same and np.isfinite(self.bound).any():
-            estimate = float(np.mean(self.bound, where=np.isfinite(self.bound)))
+        outer = self.bound[::64, 1] if same else self.bound[:0, 1]
+        outer = outer[np.isfinite(outer)]
+        if outer.size:
+            estimate = float(outer.mean())
         self._grid = None
         grid = adaptive_grid(self.position, m, estimate, cell_scale=self.cell_scale)
         self._kd_tree = grid.crowded
@@ -138,12 +148,13 @@ class LargeTVA:
         warm = self.lists if same else np.empty((0, m), dtype=np.int32)
         if not same:
             self.lists = np.empty((n, m), dtype=np.int32)
-        self.bound = np.empty(0)
-        self.bound = np.empty(n)
+        self.bound = np.empty((0, 2))
+        self.bound = np.empty((n, 2))
+        self.tier = self._tier(k, m)
         spec = grid.spec
         lk.build_lists(self.position, self.ids, grid.cell_start, self._arange, spec.origin,
-                       spec.dims, spec.inv_h, spec.margin, warm, self.lists, self.bound,
-                       gk.n_chunks(n))
+                       spec.dims, spec.inv_h, spec.margin, warm, self.lists, self.tier,
+                       self.bound, gk.n_chunks(n))
         self.ref = np.empty((0, self.dim))
         self.ref = self.position.copy()
         self._ref_scale = float(np.abs(self.ref).max())
@@ -162,7 +173,8 @@ class LargeTVA:
         slot_of = np.empty(n, dtype=np.int32)
         slot_of[ids] = self._arange
         self.lists = np.ascontiguousarray(slot_of[index[ids]])
-        self.bound = np.full(n, np.inf)
+        self.tier = self.lists.shape[1]
+        self.bound = np.full((n, 2), np.inf)
         self.ref = self.position
         self.shift = np.zeros(3)
         self.dmax = 0.0
@@ -202,7 +214,8 @@ class LargeTVA:
         slop = 1e-12 * (1.0 + self._ref_scale + float(np.abs(self.shift).max()) + self.dmax)
         spec = grid.spec
         sums = lk.tva_controls(
-            self.position, self.frame, self.speed, self.ids, self.lists, self.bound, self.ref,
+            self.position, self.frame, self.speed, self.ids, self.lists, self.tier, self.bound,
+            self.ref,
             self.shift, self.dmax, slop, k, float(self.params.mu),
             float(self.params.fallback_tol), grid.cell_start, self._arange, spec.origin,
             spec.dims, spec.inv_h, spec.margin, self.curvature, keep, chosen, theta, fallback,

@@ -61,11 +61,13 @@ def renumber(lists, order, inverse):
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def build_lists(position, ids, cell_start, cell_items, origin, dims, inv_h, margin, warm,
-                lists, bound, nchunk):
-    """Candidate lists: the ``m`` nearest of every slot (``lists`` (n, m), written) and
-    ``bound`` (n,), the distance of the m-th (``inf`` when the list holds everyone), so that
-    every agent outside a list is at least ``bound`` away. ``warm``: see ``knn_range``."""
-    n = position.shape[0]
+                lists, tier, bound, nchunk):
+    """Candidate lists: the ``m`` nearest of every slot (``lists`` (n, m), written, sorted)
+    and ``bound`` (n, 2), the distances of the ``tier``-th and of the m-th (``inf`` when the
+    list holds everyone): every agent outside the first ``tier`` entries is at least
+    ``bound[i, 0]`` away, every agent outside the list at least ``bound[i, 1]``. ``warm``:
+    see ``knn_range``."""
+    n, d = position.shape
     m = lists.shape[1]
     everyone = m >= n - 1
     nchunk = max(min(n, nchunk), 1)
@@ -76,16 +78,19 @@ def build_lists(position, ids, cell_start, cell_items, origin, dims, inv_h, marg
         knn_range(i0, i1, m, warm, position, ids, cell_start, cell_items, origin, dims, inv_h,
                   margin, np.zeros(3), 0.0, lists, np.empty((0, m)), 0)
         for i in range(i0, i1):
-            j = lists[i, m - 1]
-            d2 = 0.0
-            for a in range(position.shape[1]):
-                dx = position[i, a] - position[j, a]
-                d2 += dx * dx
-            bound[i] = math.inf if everyone else math.sqrt(d2)
+            for col in range(2):
+                j = lists[i, tier - 1] if col == 0 else lists[i, m - 1]
+                d2 = 0.0
+                for a in range(d):
+                    dx = position[i, a] - position[j, a]
+                    d2 += dx * dx
+                last = col == 1 or tier == m
+                bound[i, col] = math.inf if everyone and last else math.sqrt(d2)
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def tva_controls(position, frame, speed, ids, lists, bound, ref, shift, dmax, slop, k, mu, tol,
+def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, shift, dmax, slop, k, mu,
+                 tol,
                  cell_start, cell_items, origin, dims, inv_h, margin, curvature, keep, chosen,
                  theta, fallback, defined, extra, nchunk):
     """Exact neighbours from the candidate lists, and the TVA law (Algorithm 1), every slot.
@@ -94,9 +99,11 @@ def tva_controls(position, frame, speed, ids, lists, bound, ref, shift, dmax, sl
     ----------
     position : (n, d) float, m; frame : (n, d, d) float, rows x, y[, z]; speed : (n,), m/s.
     ids : (n,) int, agent indices (break distance ties).
-    lists : (n, m) int slots, re-sorted in place by (distance, id); ``m >= K + 1``.
-    bound : (n,) float, m: every agent outside ``lists[i]`` was at least ``bound[i]`` from
-        ``i`` at the positions ``ref`` (n, d) the lists were built on.
+    lists : (n, m) int slots; the first ``tier`` (>= K + 1) entries are re-sorted in place
+        by (distance, id) each step, the others only looked at when those do not suffice.
+    bound : (n, 2) float, m: every agent outside the first ``tier`` entries (outside the
+        list) was at least ``bound[i, 0]`` (``bound[i, 1]``) from ``i`` at the positions
+        ``ref`` (n, d) the lists were built on (see ``build_lists``).
     shift : (3,) float, m, and dmax : float, m: ``|position_j - ref_j - shift| <= dmax`` for
         all j, so an outsider is now farther than ``bound_i - delta_i - dmax``. slop : float,
         m, absolute rounding allowance.
@@ -135,48 +142,59 @@ def tva_controls(position, frame, speed, ids, lists, bound, ref, shift, dmax, sl
             x0 = position[i, 0]
             x1 = position[i, 1]
             x2 = position[i, 2] if d == 3 else 0.0
-            for t in range(m):
-                j = lists[i, t]
-                dx = x0 - position[j, 0]
-                dy = x1 - position[j, 1]
-                d2 = dx * dx + dy * dy
-                if d == 3:
-                    dz = x2 - position[j, 2]
-                    d2 += dz * dz
-                d2s[t] = d2
-                sl[t] = j
-            # insertion sort by (distance, id): last step's order is almost right, and ids
-            # are only looked up for near ties
-            moved = False
-            for t in range(1, m):
-                kd = d2s[t]
-                ks = sl[t]
-                u = t
-                while u > 0:
-                    e = d2s[u - 1]
-                    if kd > e and kd - e > 1e-15 * kd:
-                        break
-                    if not (kd < e and e - kd > 1e-15 * e) and not before(
-                            kd, ids[ks], e, ids[sl[u - 1]]):
-                        break
-                    d2s[u] = e
-                    sl[u] = sl[u - 1]
-                    u -= 1
-                if u != t:
-                    d2s[u] = kd
-                    sl[u] = ks
-                    moved = True
-            if moved:
-                for t in range(m):
-                    lists[i, t] = sl[t]
-            proven = True
-            if bound[i] < math.inf:
+            # the first tier, then (only if it cannot be proven) the whole list
+            proven = False
+            own = 0.0
+            if bound[i, 0] < math.inf:
                 e0 = x0 - ref[i, 0] - shift[0]
                 e1 = x1 - ref[i, 1] - shift[1]
                 e2 = x2 - ref[i, 2] - shift[2] if d == 3 else 0.0
                 own = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-                reach = math.sqrt(d2s[kq - 1]) * (1.0 + 1e-12) + slop
-                proven = reach < bound[i] - own - dmax
+            for stage in range(2):
+                lo = 0 if stage == 0 else tier
+                hi = tier if stage == 0 else m
+                for t in range(lo, hi):
+                    j = lists[i, t]
+                    dx = x0 - position[j, 0]
+                    dy = x1 - position[j, 1]
+                    d2 = dx * dx + dy * dy
+                    if d == 3:
+                        dz = x2 - position[j, 2]
+                        d2 += dz * dz
+                    d2s[t] = d2
+                    sl[t] = j
+                # insertion sort by (distance, id): last step's order is almost right, and
+                # ids are only looked up for near ties
+                moved = False
+                for t in range(max(lo, 1), hi):
+                    kd = d2s[t]
+                    ks = sl[t]
+                    u = t
+                    while u > 0:
+                        e = d2s[u - 1]
+                        if kd > e and kd - e > 1e-15 * kd:
+                            break
+                        if not (kd < e and e - kd > 1e-15 * e) and not before(
+                                kd, ids[ks], e, ids[sl[u - 1]]):
+                            break
+                        d2s[u] = e
+                        sl[u] = sl[u - 1]
+                        u -= 1
+                    if u != t:
+                        d2s[u] = kd
+                        sl[u] = ks
+                        moved = True
+                if stage == 0 and moved:
+                    for t in range(tier):
+                        lists[i, t] = sl[t]
+                limit = bound[i, stage]
+                if limit == math.inf:
+                    proven = True
+                else:
+                    reach = math.sqrt(d2s[kq - 1]) * (1.0 + 1e-12) + slop
+                    proven = reach < limit - own - dmax
+                if proven or tier == m:
+                    break
             if not proven:
                 n_unproven += 1.0
                 knn_range(i, i + 1, kq, lists, position, ids, cell_start, cell_items, origin,
