@@ -25,6 +25,10 @@ from biosteer.simulate.speed import SpeedFn, as_speed_fn
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
+#: steps between attempts to leave the KD-tree mode of a crowded flock
+KD_RETRY = 16
+
+
 class LargeTVA:
     """The state of a large TVA flock and its step (kept in cell order internally).
 
@@ -140,6 +144,7 @@ class LargeTVA:
         if grid.crowded:
             self._grid = grid
             self.lists = np.empty((0, 1), dtype=np.int32)
+            self._rebuild_due = False
             return
         self._resort(grid.cell_items)
         # after the re-sort the cells hold consecutive slots: keep the grid without its items
@@ -169,7 +174,7 @@ class LargeTVA:
         n, ids = self.n, self.ids
         position = np.empty_like(self.position)
         position[ids] = self.position
-        index, _ = knn(position, min(k + 1, n - 1))
+        index, _ = knn(position, min(k + 1, n - 1), workers=-1)
         slot_of = np.empty(n, dtype=np.int32)
         slot_of[ids] = self._arange
         self.lists = np.ascontiguousarray(slot_of[index[ids]])
@@ -199,7 +204,8 @@ class LargeTVA:
         if k != self.k:
             self.k = k
             self._rebuild_due = True
-        if self._rebuild_due or self._kd_tree:
+        # a crowded flock (KD-tree mode) tries the grid again every KD_RETRY steps
+        if self._rebuild_due or (self._kd_tree and self.steps_done % KD_RETRY == 0):
             self._rebuild(k)
         if self._kd_tree:
             self._kd_tree_lists(k)
