@@ -6,12 +6,13 @@ Imported lazily (by ``biosteer.neighbours.grid`` and the large-flock engine), ne
 ``q_a = floor((r_a - origin_a) * inv_h)`` clipped to ``[0, dims_a)``; a 2D grid is a 3D grid
 with ``dims[2] = 1``.
 
-Exactness. Candidates are ranked by ``(sqrt(d2), id)`` with ``d2`` summed over the axes in
-order, exactly as the reference (scipy's cKDTree, then a lexicographic sort by distance and
-index) ranks them. The square root is only taken for candidates whose ``d2`` can still enter
-the list. A cell is skipped only when a lower bound on the distance of every agent it can
-hold (its gap to the query point, less a rounding margin) exceeds the current K-th distance
-by a relative 1e-12, so pruning never changes the result.
+Exactness. Candidates are ranked by ``(sqrt(d2), id)`` with ``d2`` summed over the axes in order,
+exactly as the reference (scipy's cKDTree, then a lexicographic sort by distance and index) ranks
+them. Squared distances order the candidates; square roots are taken only where two squared
+distances are within 1e-15 of each other (only then can their roots tie, see ``before``). numba is
+compiled without fastmath, so no fused multiply-add changes ``d2``. A cell is skipped only when a
+lower bound on the distance of every agent it can hold (its gap to the query point, less a rounding
+margin) exceeds the current K-th distance by a relative 1e-12, so pruning never changes the result.
 """
 
 from __future__ import annotations
