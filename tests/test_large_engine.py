@@ -10,11 +10,16 @@ import xarray as xr
 
 from biosteer.geometry import AgentState, orthonormality_error, random_frames
 from biosteer.geometry.frames import frames_from_headings
-from biosteer.io.zarr_store import ZarrRecorder, open_result_zarr
+from biosteer.io.zarr_store import (
+    ZarrRecorder,
+    open_result_zarr,
+    run_large_scenario,
+    run_large_tva_to_zarr,
+)
 from biosteer.laws.tva import TVAParams, make_tva
 from biosteer.neighbours.knn import knn
 from biosteer.simulate import SinusoidSpeed, simulate
-from biosteer.simulate.large import LargeTVA, run_large_tva
+from biosteer.simulate.large import LargeTVA, TraceRecorder, run_large_tva
 
 
 def flock(n: int, d: int, seed: int, size: float = 3.0) -> AgentState:
@@ -100,8 +105,6 @@ def test_engine_validates() -> None:
         LargeTVA(initial, TVAParams(k=2, k_schedule=((1.0, 7),)), 0.04)
     with pytest.raises(ValueError, match="dt: must be > 0"):
         LargeTVA(initial, TVAParams(k=2), 0.0)
-    with pytest.raises(ValueError, match="decimate: agent decimation needs a store"):
-        run_large_tva(initial, TVAParams(k=2), dt=0.04, steps=2, decimate=2)
     with pytest.raises(RuntimeError, match="snapshot: call compute_controls"):
         LargeTVA(initial, TVAParams(k=2), 0.04).snapshot()
 
@@ -114,6 +117,7 @@ def test_zarr_store_round_trip(tmp_path: Path) -> None:
     store = tmp_path / "run.zarr"
     # a one-byte buffer appends every snapshot separately: many appends
     rec = ZarrRecorder(store, buffer_bytes=1)
+    assert isinstance(rec, TraceRecorder)
     streamed = run_large_tva(initial, params, dt=0.04, steps=50, record_every=5, recorder=rec,
                              attrs={"scenario": "name = 'x'"})
     assert sorted(memory.data_vars) == sorted(streamed.data_vars)
@@ -125,8 +129,8 @@ def test_zarr_decimation(tmp_path: Path) -> None:
     initial = flock(50, 2, seed=6)
     params = TVAParams(k=3, mu=1.0)
     full = run_large_tva(initial, params, dt=0.04, steps=40, record_every=4)
-    by_agent = run_large_tva(initial, params, dt=0.04, steps=40, record_every=4,
-                             store=tmp_path / "a.zarr", decimate=3)
+    by_agent = run_large_tva_to_zarr(initial, params, tmp_path / "a.zarr", dt=0.04, steps=40,
+                                     record_every=4, decimate=3)
     assert by_agent["agent"].values.tolist() == list(range(0, 50, 3))
     np.testing.assert_array_equal(by_agent["position"].values,
                                   full["position"].values[:, ::3])
@@ -159,8 +163,8 @@ def test_hundred_thousand_agents(tmp_path: Path) -> None:
     initial = AgentState(rng.uniform(0, 300, (n, 2)), random_frames(n, 2, rng),
                          np.full(n, 0.06))
     params = TVAParams(k=7, mu=1.0)
-    out = run_large_tva(initial, params, dt=0.04, steps=20, record_every=20,
-                        store=tmp_path / "big.zarr", groups=False)
+    out = run_large_tva_to_zarr(initial, params, tmp_path / "big.zarr", dt=0.04, steps=20,
+                                record_every=20, groups=False)
     assert out.sizes["time"] == 2
     assert out.sizes["step"] == 21
     last = out.isel(time=-1)
@@ -173,20 +177,24 @@ def test_hundred_thousand_agents(tmp_path: Path) -> None:
     assert theta[-1] < theta[0]  # alignment under way
 
 
-def test_large_scenario_matches_run_scenario() -> None:
+def test_large_scenario_matches_run_scenario(tmp_path: Path) -> None:
     from biosteer.scenarios.registry import builtin_text
     from biosteer.scenarios.run import run_scenario
     from biosteer.scenarios.spec import loads_scenario
-    from biosteer.simulate.large import run_large_scenario
 
     sc = loads_scenario(builtin_text("tva-flocking"))
     ref = run_scenario(sc)
     out = run_large_scenario(sc)
     assert_agree(ref, out, atol=1e-10)
     assert out.attrs["scenario"] == ref.attrs["scenario"]
+    stored = run_large_scenario(sc, store=tmp_path / "s.zarr", decimate=2)
+    np.testing.assert_array_equal(stored["position"].values, out["position"].values[:, ::2])
+    assert stored.attrs["scenario_name"] == "tva-flocking"
     mmc = loads_scenario(builtin_text("mmc-pure"))
     with pytest.raises(ValueError, match="law: the large engine runs the TVA law only"):
         run_large_scenario(mmc)
+    with pytest.raises(ValueError, match="decimate: agent decimation needs a store"):
+        run_large_scenario(sc, decimate=2)
 
 
 @pytest.mark.parametrize("d", [2, 3])

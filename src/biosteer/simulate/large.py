@@ -13,8 +13,7 @@ variables, plus the per-step traces ``flock_contrast_per_step``, ``polarization_
 from __future__ import annotations
 
 from collections.abc import Mapping
-from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import xarray as xr
@@ -26,7 +25,7 @@ from biosteer.simulate.engine import ProgressFn
 from biosteer.simulate.large_engine import LargeTVA
 from biosteer.simulate.record import MemoryRecorder, Recorder
 
-__all__ = ["TRACE_ATTRS", "LargeTVA", "run_large_scenario", "run_large_tva"]
+__all__ = ["TRACE_ATTRS", "LargeTVA", "TraceRecorder", "run_large_tva"]
 
 
 TRACE_ATTRS = {
@@ -34,6 +33,14 @@ TRACE_ATTRS = {
     "polarization_per_step": {"units": "1", "long_name": "|mean_i x_i|, every step"},
     "fallbacks_per_step": {"units": "1", "long_name": "agents using the K+1 neighbourhood"},
 }
+
+
+@runtime_checkable
+class TraceRecorder(Recorder, Protocol):
+    """A recorder that also stores variables on other dimensions (the per-step traces) in
+    its result, e.g. ``biosteer.io.zarr_store.ZarrRecorder``."""
+
+    def finish_with(self, attrs: Mapping[str, Any], extra: xr.Dataset) -> xr.Dataset: ...
 
 
 def run_large_tva(
@@ -44,8 +51,6 @@ def run_large_tva(
     steps: int,
     speed: object = None,
     record_every: int = 1,
-    store: str | Path | None = None,
-    decimate: int = 1,
     recorder: Recorder | None = None,
     groups: bool = True,
     progress: ProgressFn | None = None,
@@ -59,9 +64,9 @@ def run_large_tva(
     initial : AgentState at ``t = initial.time``; params : TVAParams.
     dt : float, s; steps : int, number of steps; speed : as for ``simulate``, m/s.
     record_every : int, snapshot step 0, every m-th step and the last one.
-    store : path of a Zarr store to stream snapshots to (chunked), instead of memory.
-    decimate : int, with ``store``: keep every ``decimate``-th agent in the snapshots.
-    recorder : any ``Recorder`` (overrides ``store``).
+    recorder : where snapshots go (default: in memory); a ``TraceRecorder`` (such as
+        ``biosteer.io.zarr_store.ZarrRecorder``, which streams to a chunked Zarr store with
+        optional decimation, see ``run_large_tva_to_zarr``) keeps the traces too.
     groups : bool, compute communication groups at snapshots (costly for huge flocks).
     progress : called as ``progress(done, total)`` after each step.
     attrs : extra Dataset attributes. list_size : int, see ``LargeTVA``.
@@ -70,7 +75,7 @@ def run_large_tva(
     -------
     xarray.Dataset with the variables of ``simulate`` at the snapshot times, plus the traces
     ``flock_contrast_per_step``, ``polarization_per_step``, ``fallbacks_per_step`` (dim
-    ``step``, coordinate ``step_time`` in s) over every step. Zarr-backed when ``store``.
+    ``step``, coordinate ``step_time`` in s) over every step.
     """
     if record_every < 1:
         raise ValueError(f"record_every: must be >= 1, got {record_every}")
@@ -78,17 +83,7 @@ def run_large_tva(
         raise ValueError(f"steps: must be >= 1, got {steps}")
     engine = LargeTVA(initial, params, dt, speed, list_size=list_size)
     n_records = steps // record_every + 1 + (1 if steps % record_every else 0)
-    rec: Recorder
-    if recorder is not None:
-        rec = recorder
-    elif store is not None:
-        from biosteer.io.zarr_store import ZarrRecorder
-
-        rec = ZarrRecorder(store, agent_stride=decimate)
-    else:
-        if decimate != 1:
-            raise ValueError("decimate: agent decimation needs a store (or a recorder)")
-        rec = MemoryRecorder(n_records)
+    rec = recorder if recorder is not None else MemoryRecorder(n_records)
     trace = np.empty((steps + 1, 3))
     slot = 0
     for k in range(steps + 1):
@@ -111,38 +106,6 @@ def run_large_tva(
         {name: ("step", trace[:, c], TRACE_ATTRS[name]) for c, name in enumerate(TRACE_ATTRS)},
         coords={"step_time": ("step", step_time, {"units": "s"})},
     )
-    from biosteer.io.zarr_store import ZarrRecorder as _Zarr
-
-    if isinstance(rec, _Zarr):
-        return rec.finish(meta, extra=traces)
+    if isinstance(rec, TraceRecorder):
+        return rec.finish_with(meta, traces)
     return rec.finish(meta).merge(traces)
-
-
-def run_large_scenario(
-    sc: Any,
-    *,
-    progress: ProgressFn | None = None,
-    store: str | Path | None = None,
-    decimate: int = 1,
-    groups: bool = True,
-    attrs: Mapping[str, Any] | None = None,
-) -> xr.Dataset:
-    """Run a TVA ``biosteer.scenarios.spec.Scenario`` on the large-flock engine.
-
-    The counterpart of ``biosteer.scenarios.run.run_scenario`` (same initial state, speeds,
-    time grid and attributes) for ``biosteer run --engine large``. The scenario layer is
-    imported here, lazily: ``run_scenario`` cannot import this engine's numba kernels eagerly.
-    """
-    from biosteer.scenarios.run import build_initial, build_speed
-    from biosteer.simulate.engine import n_steps_for
-
-    if not isinstance(sc.law_params, TVAParams):
-        raise ValueError(f"law: the large engine runs the TVA law only, got {sc.law!r}")
-    initial = build_initial(sc)
-    meta = {"scenario": sc.to_toml(), "scenario_name": sc.name, "law": sc.law}
-    meta.update(attrs or {})
-    return run_large_tva(
-        initial, sc.law_params, dt=sc.dt, steps=n_steps_for(sc.duration, sc.dt),
-        speed=build_speed(sc), record_every=sc.record_every, store=store, decimate=decimate,
-        groups=groups, progress=progress, attrs=meta,
-    )
