@@ -44,7 +44,8 @@ def test_scenarios_lists_the_registry():
     ("args", "message"),
     [(["run", "tva-flocking", "--set", "law.k=8"], "law.k: must be between 1 and"),
      (["run", "tva-flocking", "--set", "law.mu=1 m"], "law.mu: '1 m' is not a frequency"),
-     (["run", "nope"], "neither a built-in scenario nor a file")],
+     (["run", "nope"], "neither a built-in scenario nor a file"),
+     (["plot", "README.md"], "not a NetCDF result file")],
 )
 def test_bad_input_exits_2_with_a_message(args, message, tmp_path):
     res = CliRunner().invoke(main, [*args, "--out", str(tmp_path)])
@@ -56,3 +57,22 @@ def test_bad_input_exits_2_with_a_message(args, message, tmp_path):
 def test_help_everywhere(command):
     res = CliRunner().invoke(main, [*command, "--help"])
     assert res.exit_code == 0 and "Usage" in res.output
+
+
+def test_scenarios_table_goes_to_stdout(capfd):
+    from biosteer.cli import main as entry
+
+    with pytest.raises(SystemExit) as done:
+        entry(["scenarios"])
+    assert done.value.code == 0
+    assert "tva-flocking" in capfd.readouterr().out
+
+
+def test_unexpected_value_errors_are_one_line_unless_debugging(tmp_path, monkeypatch):
+    bad = tmp_path / "bad.nc"
+    bad.write_text("not netcdf")
+    res = CliRunner().invoke(main, ["plot", str(bad)])
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    monkeypatch.setenv("BIOSTEER_DEBUG", "1")
+    res = CliRunner().invoke(main, ["plot", str(bad)])
+    assert isinstance(res.exception, ValueError)

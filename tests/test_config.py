@@ -63,6 +63,11 @@ def base():
         ({"record_every": 0}, r"record_every: must be >= 1"),
         ({"duration": "3 m"}, r"duration: '3 m' is not a time"),
         ({"seed": 1.5}, r"seed: expected a whole number"),
+        ({"seed": -1}, r"seed: must be a whole number >= 0"),
+        ({"law": {"name": "mmc"}}, r"n_agents: law 'mmc' couples exactly 2 agents, got 4"),
+        ({"initial": {"placement": "disc", "size": 3.0}},
+         r"initial.size: not used with placement = 'disc' \(only with placement = 'box'\)"),
+        ({"speed": {"values": [[0.1]]}}, r"speed.values: not used with profile = 'constant'"),
     ],
 )
 def test_bad_scenarios_give_the_documented_errors(override, message):
@@ -87,3 +92,11 @@ def test_duration_must_be_a_whole_number_of_steps():
     sc = scenario_from_table({**base(), "duration": "1.01 s", "dt": "0.04 s"})
     with pytest.raises(ValueError, match="not a whole multiple of dt"):
         run_scenario(sc)
+
+
+def test_a_base_scenarios_keys_for_another_choice_are_dropped_not_errors():
+    sc = load_scenario("tva-flocking", ['initial.placement="disc"', 'initial.radius="3 m"'])
+    assert (sc.initial.placement, sc.initial.radius) == ("disc", 3.0)
+    assert "size" not in sc.to_table()["initial"]
+    with pytest.raises(ConfigError, match=r"initial.size: not used with placement = 'disc'"):
+        load_scenario("tva-flocking", ['initial.placement="disc"', 'initial.size="3 m"'])

@@ -147,8 +147,9 @@ def to_si(value: object, dimension: Dimension, field: str = "value") -> float:
         raise UnitError(f"{field}: {err}") from None
     # Angles are dimensionless: 1/s, Hz, rad/s and deg/s all measure rates.
     if (length, time) != (dimension.length, dimension.time):
+        article = "an" if dimension.name[:1] in "aeiou" else "a"
         raise UnitError(
-            f"{field}: {value!r} is not a {dimension.name} (expected units of "
+            f"{field}: {value!r} is not {article} {dimension.name} (expected units of "
             f"{dimension.describe()})"
         )
     return number * scale

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
 import click
 
 from biosteer import __version__
+from biosteer.cli.common import BiosteerClickError
 from biosteer.cli.mmc import mmc_ideal_cmd
 from biosteer.cli.reproduce import reproduce_cmd
 from biosteer.cli.ros import deploy_cmd, log2nc_cmd, testbed_cmd
@@ -12,10 +15,33 @@ from biosteer.cli.run import plot_cmd, run_cmd, scenarios_cmd
 from biosteer.cli.sweep import sweep_cmd
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class _Biosteer(click.Group):
+    """The command group; bad input from any command ends in one line, not a traceback.
+
+    Set ``BIOSTEER_DEBUG=1`` to see the full traceback instead.
+    """
+
+    def invoke(self, ctx: click.Context) -> object:
+        try:
+            return super().invoke(ctx)
+        except (click.ClickException, click.exceptions.Exit, click.Abort):
+            raise
+        except (ValueError, KeyError, OSError, TimeoutError) as err:
+            if os.environ.get("BIOSTEER_DEBUG"):
+                raise
+            message = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
+            raise BiosteerClickError(f"{message} (BIOSTEER_DEBUG=1 shows the traceback)"
+                                     ) from None
+
+
+@click.group(cls=_Biosteer, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="biosteer")
 def main() -> None:
-    """Biomimetic steering laws: simulate, analyse, reproduce the paper, run robots."""
+    """Biomimetic steering laws: simulate, analyse, reproduce the paper, run robots.
+
+    Bad input ends with one line naming the key and exit code 2; set BIOSTEER_DEBUG=1 for
+    the full traceback.
+    """
 
 
 main.add_command(run_cmd)

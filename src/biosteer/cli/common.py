@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -15,7 +16,8 @@ from rich.table import Table
 
 from biosteer.config.errors import ConfigError
 
-console = Console(stderr=True)
+console = Console(stderr=True)  # progress and summaries: stdout stays for paths and data
+stdout = Console()
 
 
 class BiosteerClickError(click.ClickException):
@@ -30,6 +32,8 @@ def user_errors() -> Iterator[None]:
     try:
         yield
     except (ConfigError, ValueError, KeyError, FileNotFoundError) as err:
+        if os.environ.get("BIOSTEER_DEBUG"):
+            raise
         message = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
         raise BiosteerClickError(str(message)) from None
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from biosteer.cli.common import console, progress_bar, summary_table, user_errors
+from biosteer.cli.common import console, progress_bar, stdout, summary_table, user_errors
 
 
 @click.command("run")
@@ -21,8 +21,9 @@ from biosteer.cli.common import console, progress_bar, summary_table, user_error
               help="Replay the run in the Rerun web viewer on 127.0.0.1 (Ctrl-C ends).")
 @click.option("--rrd", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Save the viewer recording to this .rrd file.")
-@click.option("--backend", type=click.Choice(["kinematic", "mujoco"]), default=None,
-              help="Run on a simulated robot test-bed instead of the ideal simulation.")
+@click.option("--backend", type=click.Choice(["ideal", "kinematic", "mujoco"]), default=None,
+              help="ideal: the exact simulation; kinematic / mujoco: simulated robots. "
+                   "Default: the scenario's [testbed] backend if it has one, else ideal.")
 def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figures: bool,
             view: bool, rrd: Path | None, backend: str | None) -> None:
     """Run SCENARIO (a built-in name, see `biosteer scenarios`, or a TOML file).
@@ -42,7 +43,12 @@ def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figu
     folder = out if out is not None else Path("results") / sc.name
     folder.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    if backend is not None:
+    if backend is None and sc.testbed is not None:
+        from biosteer.testbed.run import scenario_testbed
+
+        with user_errors():
+            backend = scenario_testbed(sc).backend
+    if backend is not None and backend != "ideal":
         from biosteer.testbed.run import check_runnable, run_on_testbed, scenario_testbed
 
         with user_errors():
@@ -85,7 +91,7 @@ def scenarios_cmd(show: str | None) -> None:
     for name in builtin_names():
         sc = loads_scenario(builtin_text(name))
         table.add_row(name, sc.law, str(sc.n_agents), str(sc.dimension), sc.description)
-    console.print(table)
+    stdout.print(table)
 
 
 @click.command("plot")

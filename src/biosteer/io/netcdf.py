@@ -35,7 +35,11 @@ def save_result(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
 
 def load_result(path: str | os.PathLike[str]) -> xr.Dataset:
     """Read a result written by ``save_result`` fully into memory."""
-    with xr.open_dataset(path, engine="netcdf4") as handle:
+    try:
+        handle = xr.open_dataset(path, engine="netcdf4")
+    except OSError as err:
+        raise ValueError(f"{path}: not a NetCDF result file ({err.strerror or err})") from None
+    with handle:
         ds = handle.load()
     for name, var in ds.data_vars.items():
         if var.attrs.get(_BOOL_FLAG) == 1:

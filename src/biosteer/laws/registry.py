@@ -20,6 +20,8 @@ class LawSpec:
     factory: Callable[[Any], Law]
     dimensions: tuple[int, ...] = (2, 3)
     description: str = ""
+    n_agents: int | None = None
+    """The number of agents the law couples, if fixed (MMC: 2)."""
     resolve: Callable[[Any, Any], Any] | None = None
     """Optional ``resolve(params, initial_state) -> params`` for parameters defined by the
     initial state (MMC's E_d defaults to E at t = 0); called once when a run is built."""
@@ -30,7 +32,7 @@ LAWS: dict[str, LawSpec] = {
     for spec in (
         LawSpec("tva", TVAParams, make_tva, (2, 3), "Topological Velocity Alignment"),
         LawSpec("mmc", MMCParams, make_mmc, (2,), "Mutual Motion Camouflage",
-                resolve_energy_target),
+                n_agents=2, resolve=resolve_energy_target),
     )
 }
 

@@ -25,6 +25,7 @@ initial placement) and the time grid. Example::
 
 from __future__ import annotations
 
+import copy
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -144,7 +145,7 @@ class Scenario:
         }
         if self.testbed is not None:
             table["testbed"] = dict(self.testbed)
-        return table
+        return _drop_inapplicable(table)
 
     def to_toml(self) -> str:
         """TOML text that loads back into an equal scenario."""
@@ -167,8 +168,15 @@ def load_law(table: Mapping[str, Any] | None, path: str = "law") -> tuple[LawSpe
     return spec, load_dataclass(spec.params_cls, rest, path)
 
 
-def scenario_from_table(table: Mapping[str, Any]) -> Scenario:
-    """Validate a whole scenario table (see the module docstring)."""
+def scenario_from_table(table: Mapping[str, Any],
+                        changed: Sequence[str] | None = None) -> Scenario:
+    """Validate a whole scenario table (see the module docstring).
+
+    A key that the chosen option ignores (``initial.size`` with ``placement = "disc"``) is an
+    error. When ``changed`` lists the dotted keys that were set on top of a base scenario
+    (``--set``, sweep parameters), such a key coming from the base is dropped instead: it was
+    meant for the base's choice.
+    """
     from biosteer.units import to_si
 
     for key in table:
@@ -191,6 +199,9 @@ def scenario_from_table(table: Mapping[str, Any]) -> Scenario:
     n_agents = number("n_agents", 8, int)
     if n_agents < 2:
         raise ConfigError(f"n_agents: need at least 2 agents, got {n_agents}")
+    if spec.n_agents is not None and n_agents != spec.n_agents:
+        raise ConfigError(f"n_agents: law {spec.name!r} couples exactly {spec.n_agents} agents, "
+                          f"got {n_agents}")
     k_max = getattr(params, "k_max", None)
     if k_max is not None and k_max > n_agents - 1:
         raise ConfigError(
@@ -220,6 +231,16 @@ def scenario_from_table(table: Mapping[str, Any]) -> Scenario:
                         ("initial.tangents", initial.tangents)):
         if any(len(r) != dimension for r in rows):
             raise ConfigError(f"{where}: every entry needs {dimension} coordinates")
+    seed = number("seed", 0, int)
+    if seed < 0:
+        raise ConfigError(f"seed: must be a whole number >= 0, got {seed}")
+    if changed is not None:
+        inherited = [(sec, key) for sec, key, _, _ in _inapplicable(table)
+                     if f"{sec}.{key}" not in changed]
+        table = copy.deepcopy(dict(table))
+        for sec, key in inherited:
+            del table[sec][key]
+    _check_applicable(table)
     return Scenario(
         name=str(table.get("name", "unnamed")),
         description=str(table.get("description", "")),
@@ -230,11 +251,57 @@ def scenario_from_table(table: Mapping[str, Any]) -> Scenario:
         duration=duration,
         dt=dt,
         record_every=record_every,
-        seed=number("seed", 0, int),
+        seed=seed,
         speed=speed,
         initial=initial,
         testbed=dict(testbed) if testbed is not None else None,
     )
+
+
+# Keys that only mean something for some choices; given with another choice they would be
+# silently ignored, so they are errors instead.
+_APPLIES: dict[tuple[str, str], dict[str, tuple[str, ...]]] = {
+    ("initial", "placement"): {
+        "size": ("box",), "radius": ("disc", "ball", "clusters"), "clusters": ("clusters",),
+        "separation": ("clusters",), "positions": ("explicit",),
+        "length_unit": ("explicit",), "cluster_headings": ("clusters",),
+    },
+    ("initial", "heading"): {
+        "mean_heading": ("aligned",), "headings": ("explicit",), "tangents": ("explicit",),
+    },
+    ("speed", "profile"): {
+        "amplitude": ("sinusoid",), "period": ("sinusoid",), "phase": ("sinusoid",),
+        "times": ("table",), "values": ("table",), "value": ("constant", "sinusoid"),
+    },
+}
+_DEFAULT_CHOICE = {("initial", "placement"): "box", ("initial", "heading"): "random",
+                   ("speed", "profile"): "constant"}
+
+
+def _inapplicable(table: Mapping[str, Any]) -> list[tuple[str, str, str, tuple[str, ...]]]:
+    """(section, key, selector, allowed choices) of every key the chosen options ignore."""
+    found = []
+    for (section, selector), keys in _APPLIES.items():
+        sub = table.get(section) or {}
+        choice = sub.get(selector, _DEFAULT_CHOICE[(section, selector)])
+        for key, allowed in keys.items():
+            if key in sub and choice not in allowed:
+                found.append((section, key, selector, allowed))
+    return found
+
+
+def _drop_inapplicable(table: dict[str, Any]) -> dict[str, Any]:
+    for section, key, _, _ in _inapplicable(table):
+        del table[section][key]
+    return table
+
+
+def _check_applicable(table: Mapping[str, Any]) -> None:
+    for section, key, selector, allowed in _inapplicable(table):
+        choice = (table.get(section) or {}).get(selector, _DEFAULT_CHOICE[(section, selector)])
+        where = " or ".join(repr(a) for a in allowed)
+        raise ConfigError(f"{section}.{key}: not used with {selector} = {choice!r} "
+                          f"(only with {selector} = {where})")
 
 
 def read_table(source: str | Path) -> dict[str, Any]:
@@ -259,7 +326,8 @@ def read_table(source: str | Path) -> dict[str, Any]:
 
 def load_scenario(source: str | Path, overrides: Sequence[str] = ()) -> Scenario:
     """Load a built-in scenario by name or a TOML file, with ``key=value`` overrides."""
-    return scenario_from_table(apply_overrides(read_table(source), overrides))
+    changed = [item.partition("=")[0].strip() for item in overrides]
+    return scenario_from_table(apply_overrides(read_table(source), overrides), changed)
 
 
 def loads_scenario(text: str) -> Scenario:

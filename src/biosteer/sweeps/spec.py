@@ -283,7 +283,7 @@ def _scenarios(base: dict[str, Any], params: tuple[Parameter, ...], sample: str,
             if replicates > 1:
                 table["seed"] = seed0 + r if isinstance(seed0, int) else seed0
             try:
-                out.append(_scenario_from_table(table))
+                out.append(_scenario_from_table(table, [p.key for p in params]))
             except ConfigError as err:
                 raise ConfigError(f"parameters: {where}: {err}") from None
     return tuple(out)
