@@ -165,9 +165,12 @@ def tva_claims(exp1: xr.Dataset, exp2: xr.Dataset, exp3: xr.Dataset,
 def _tva3_claims(exp3: xr.Dataset, switch_time: float) -> list[Claim]:
     t = exp3["time"].values
     theta = exp3["flock_contrast"].values
-    before = theta[t < switch_time]
+    # compare with the largest value over an equal window BEFORE the switch, so that
+    # motion-capture noise alone cannot pass for a jump
+    before = theta[(t >= switch_time - SWITCH_WINDOW) & (t < switch_time)]
     window = theta[(t >= switch_time) & (t < switch_time + SWITCH_WINDOW)]
-    jump = float(window.max() - before[-1]) if before.size and window.size else float("nan")
+    jump = (float(window.max() - before.max()) if before.size and window.size
+            else float("nan"))
     groups, clusters = final_groups(exp3)
     attack = float(exp3.attrs.get("first_perturbation", -1.0))
     after = theta[t >= attack] if attack >= 0 else np.array([np.nan])
@@ -175,8 +178,8 @@ def _tva3_claims(exp3: xr.Dataset, switch_time: float) -> list[Claim]:
     return [
         Claim("tva3-switch-jump", "Fig. tva (f)",
               f"Experiment 3: a tiny jump in Theta when K switches 3 -> 1 (~{switch_time:g} s)",
-              f"max Theta within {SWITCH_WINDOW:g} s after the switch exceeds the value "
-              "just before it",
+              f"max Theta within {SWITCH_WINDOW:g} s after the switch exceeds its max over "
+              f"the {SWITCH_WINDOW:g} s before (the noise level)",
               f"jump {jump:+.2g}", bool(jump > 0)),
         Claim("tva3-two-groups", "Fig. tva (e)",
               "Experiment 3: after the predator's attack the swarm is divided in two groups",

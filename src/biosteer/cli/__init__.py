@@ -13,6 +13,7 @@ from biosteer.cli.reproduce import reproduce_cmd
 from biosteer.cli.ros import deploy_cmd, log2nc_cmd, testbed_cmd
 from biosteer.cli.run import plot_cmd, run_cmd, scenarios_cmd
 from biosteer.cli.sweep import sweep_cmd
+from biosteer.config.errors import ConfigError
 
 
 class _Biosteer(click.Group):
@@ -30,8 +31,9 @@ class _Biosteer(click.Group):
             if os.environ.get("BIOSTEER_DEBUG"):
                 raise
             message = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
-            raise BiosteerClickError(f"{message} (BIOSTEER_DEBUG=1 shows the traceback)"
-                                     ) from None
+            if not isinstance(err, ConfigError):  # an unforeseen one: say how to see more
+                message = f"{message} (BIOSTEER_DEBUG=1 shows the traceback)"
+            raise BiosteerClickError(str(message)) from None
 
 
 @click.group(cls=_Biosteer, context_settings={"help_option_names": ["-h", "--help"]})
