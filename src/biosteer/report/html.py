@@ -51,8 +51,11 @@ def claims_table_html(claims: Sequence[Claim]) -> str:
 def _media(section: Section) -> str:
     parts = []
     for src, caption in section.figures:
-        parts.append(f"<figure><img src='{html.escape(src)}' alt='{html.escape(caption)}'>"
-                     f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+        # figures are shown shrunk: each links to its full-size image
+        parts.append(f"<figure><a href='{html.escape(src)}'><img src='{html.escape(src)}' "
+                     f"alt='{html.escape(caption)}'></a>"
+                     f"<figcaption>{html.escape(caption)} (click for full size)</figcaption>"
+                     "</figure>")
     for src, caption in section.videos:
         tag = (f"<video src='{html.escape(src)}' controls loop muted></video>"
                if src.endswith(".mp4") else f"<img src='{html.escape(src)}'>")

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
+from biosteer.config.errors import ConfigError
+
 # DDS allows domain ids 0..232 with the default port mapping (7400 + 250 * id must fit in 16 bits).
 MAX_DOMAIN_ID = 232
 
@@ -122,7 +124,16 @@ def participant(config: DdsConfig) -> Any:
 
     configure(config)
     if _participant is None:
-        _participant = DomainParticipant(config.domain_id)
+        from cyclonedds.core import DDSException
+
+        try:
+            _participant = DomainParticipant(config.domain_id)
+        except DDSException as err:
+            raise ConfigError(
+                f"dds: Cyclone DDS could not start a participant on interface "
+                f"{config.interface!r}, domain {config.domain_id} ({err}); check dds.interface "
+                "against `ip link` and dds.domain_id (0-232)"
+            ) from None
     return _participant
 
 
