@@ -52,6 +52,10 @@ def mmc_ideal_cmd(result: Path, out: Path | None, mu: str | None, cell_size: str
         gain = None if mu is None else _quantity(mu, INVERSE_LENGTH, "--mu")
         cell = _quantity(cell_size, LENGTH, "--cell-size")
         step = _quantity(max_step, TIME, "--max-step")
+        # checked before anything is written, so a bad option never half-overwrites outputs
+        for name, value in (("--cell-size", cell), ("--max-step", step)):
+            if not value > 0:
+                raise ValueError(f"{name}: must be > 0, got {value:g}")
         if len(speeds) > 2:
             raise ValueError("--speed: give it once (both agents) or twice (one per agent)")
         nominal = [_quantity(v, SPEED, "--speed") for v in speeds] or None
