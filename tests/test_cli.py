@@ -76,3 +76,24 @@ def test_unexpected_value_errors_are_one_line_unless_debugging(tmp_path, monkeyp
     monkeypatch.setenv("BIOSTEER_DEBUG", "1")
     res = CliRunner().invoke(main, ["plot", str(bad)])
     assert isinstance(res.exception, ValueError)
+
+
+def test_the_large_engine_from_the_cli_matches_the_exact_one(tmp_path):
+    import numpy as np
+
+    from biosteer.io.zarr_store import open_result_zarr
+
+    runner = CliRunner()
+    args = ["run", "tva-flocking", "--set", "duration=2.0", "--no-figures"]
+    res = runner.invoke(main, [*args, "--out", str(tmp_path / "a")])
+    assert res.exit_code == 0, res.output
+    store = tmp_path / "b.zarr"
+    res = runner.invoke(main, [*args, "--out", str(tmp_path / "b"), "--engine", "large",
+                               "--store", str(store)])
+    assert res.exit_code == 0, res.output
+    assert not (tmp_path / "b" / "result.nc").exists()
+    exact = load_result(tmp_path / "a" / "result.nc")
+    large = open_result_zarr(store)
+    np.testing.assert_allclose(large["position"].values, exact["position"].values, atol=1e-11)
+    res = runner.invoke(main, [*args, "--store", str(store)])
+    assert res.exit_code == 2 and "--engine large" in res.output

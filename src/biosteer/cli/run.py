@@ -24,8 +24,18 @@ from biosteer.cli.common import console, progress_bar, stdout, summary_table, us
 @click.option("--backend", type=click.Choice(["ideal", "kinematic", "mujoco"]), default=None,
               help="ideal: the exact simulation; kinematic / mujoco: simulated robots. "
                    "Default: the scenario's [testbed] backend if it has one, else ideal.")
+@click.option("--engine", type=click.Choice(["exact", "large"]), default="exact",
+              show_default=True,
+              help="large: the numba grid engine for big TVA flocks (same results to round-off).")
+@click.option("--store", type=click.Path(path_type=Path), default=None,
+              help="With --engine large: stream the history to this Zarr store instead of "
+                   "OUT/result.nc.")
+@click.option("--decimate", type=click.IntRange(min=1), default=1, show_default=True,
+              help="With --store: keep every N-th agent's trajectory (Theta and polarization "
+                   "stay per step for the whole flock).")
 def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figures: bool,
-            view: bool, rrd: Path | None, backend: str | None) -> None:
+            view: bool, rrd: Path | None, backend: str | None, engine: str,
+            store: Path | None, decimate: int) -> None:
     """Run SCENARIO (a built-in name, see `biosteer scenarios`, or a TOML file).
 
     Writes OUT/result.nc (NetCDF, labelled arrays), OUT/scenario.toml and paper-style figures
@@ -48,6 +58,8 @@ def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figu
 
         with user_errors():
             backend = scenario_testbed(sc).backend
+    if engine == "large" and backend not in (None, "ideal"):
+        raise click.UsageError("--engine large simulates ideal agents; drop --backend")
     if backend is not None and backend != "ideal":
         from biosteer.testbed.run import check_runnable, run_on_testbed, scenario_testbed
 
@@ -56,11 +68,21 @@ def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figu
             steps = round(sc.duration * scenario_testbed(sc, backend).rate_hz)
         with progress_bar(f"{sc.name}: {sc.n_agents} robots ({backend})", steps) as update:
             ds = run_on_testbed(sc, backend, progress=update)
+    elif engine == "large":
+        from biosteer.io.zarr_store import run_large_scenario
+
+        with user_errors():
+            if store is None and decimate != 1:
+                raise ValueError("--decimate: agent decimation needs --store PATH.zarr")
+            with progress_bar(f"{sc.name}: {sc.n_agents} agents (large)", steps) as update:
+                ds = run_large_scenario(sc, store=store, decimate=decimate, progress=update)
     else:
+        if store is not None:
+            raise click.UsageError("--store streams the large engine: add --engine large")
         with progress_bar(f"{sc.name}: {sc.n_agents} agents", steps) as update:
             ds = run_scenario(sc, progress=update)
     elapsed = time.perf_counter() - start
-    path = save_result(ds, folder / "result.nc")
+    path = store if store is not None else save_result(ds, folder / "result.nc")
     (folder / "scenario.toml").write_text(sc.to_toml())
     written = [] if no_figures else save_run_figures(ds, folder)
     console.print(summary_table(ds, f"{sc.name} ({steps} steps in {elapsed:.2f} s)"))

@@ -27,8 +27,9 @@ def plot_trajectories(ds: xr.Dataset, ax: Any = None, max_agents: int = 60,
         _, ax = plt.subplots(figsize=(6, 5))
     n = ds.sizes["agent"]
     chosen = np.unique(np.linspace(0, n - 1, min(n, max_agents)).astype(int))
-    pos = ds["position"].values[:, chosen, :2]
-    tan = ds["tangent"].values[:, chosen, :2]
+    # select before loading: a streamed result may hold millions of agents
+    pos = ds["position"].isel(agent=chosen).values[..., :2]
+    tan = ds["tangent"].isel(agent=chosen).values[..., :2]
     extent = float(np.ptp(pos.reshape(-1, 2), axis=0).max()) or 1.0
     length = arrow_fraction * extent
     colours = agent_colours(len(chosen))
@@ -56,7 +57,7 @@ def plot_trajectories_3d(ds: xr.Dataset, max_agents: int = 60) -> Any:
     ax = fig.add_subplot(projection="3d")
     n = ds.sizes["agent"]
     chosen = np.unique(np.linspace(0, n - 1, min(n, max_agents)).astype(int))
-    pos = ds["position"].values[:, chosen]
+    pos = ds["position"].isel(agent=chosen).values
     for j, colour in enumerate(agent_colours(len(chosen))):
         ax.plot(pos[:, j, 0], pos[:, j, 1], pos[:, j, 2], "-", color=colour, lw=0.8)
         ax.scatter(*pos[-1, j], color=colour, s=8)
