@@ -51,9 +51,12 @@ def test_faulty_pose_stream_never_yields_nan_and_stops_only_the_blind_robot(
     assert blind.sum() >= 35, "the 2 s blackout of p3 should blind it for ~50 ticks"
     assert np.all(v[blind, p3] == 0.0) and np.all(w[blind, p3] == 0.0)
     assert np.all(~valid[blind, p3])
-    # and resumed after: p3 moves again at the end
+    # and resumed after: p3 moves again, stopping afterwards only on the ticks where (with
+    # 30 % of its poses dropped) its own watchdog finds the pose stale, like every robot
     last_blind = int(np.nonzero(blind)[0][-1])
-    assert np.all(v[last_blind + 5:, p3] > 0)
+    after = slice(last_blind + 5, None)
+    assert np.mean(v[after, p3] > 0) > 0.9
+    np.testing.assert_array_equal(v[after, p3] == 0.0, ~valid[after, p3])
     # the other robots, with 30 % of their poses dropped, keep going nearly all the time and
     # stop exactly when their watchdog says their poses are stale (delays and holds under a
     # loaded CPU can push a pose past 3 periods now and then)
