@@ -150,3 +150,15 @@ def test_k_schedule_switches_k():
 def test_bad_parameters_name_the_field(kwargs, message):
     with pytest.raises(ValueError, match=message):
         TVAParams(**kwargs)
+
+
+def test_two_agent_figures_overlay_the_closed_form():
+    from biosteer.scenarios import load_scenario, run_scenario
+    from biosteer.viz.trajectories import _two_agent_closed_form
+
+    ds = run_scenario(load_scenario("tva-two-agent"))
+    closed = _two_agent_closed_form(ds)
+    assert closed is not None and closed[0] == pytest.approx(3.0)
+    assert np.max(np.abs(closed - ds["flock_contrast"].values)) < 1e-2
+    assert _two_agent_closed_form(run_scenario(load_scenario("tva-flocking",
+                                                             ["duration=0.4"]))) is None

@@ -84,6 +84,22 @@ def plot_contrast(ds: xr.Dataset, ax: Any = None, closed_form: Any = None) -> An
     return ax
 
 
+def _two_agent_closed_form(ds: xr.Dataset) -> Any:
+    """Theta(t) of the paper's closed form for a two-agent planar TVA run, else None."""
+    from biosteer.analysis.tva import two_agent_contrast
+    from biosteer.scenarios.spec import loads_scenario
+
+    if ds.sizes.get("agent") != 2 or ds.sizes.get("axis") != 2 or "scenario" not in ds.attrs:
+        return None
+    sc = loads_scenario(str(ds.attrs["scenario"]))
+    if sc.law != "tva":
+        return None
+    theta0 = float(np.clip(ds["contrast"].values[0, 0], 0.0, 2.0))
+    t = ds["time"].values - ds["time"].values[0]
+    # Theta = sum over both agents = 2 Theta_1
+    return 2.0 * two_agent_contrast(theta0, sc.law_params.mu, t)
+
+
 def save_figure(fig: Any, path: Path) -> Path:
     """Save ``fig`` as a PNG at ``path`` (tight layout, 120 dpi) and close it."""
     fig.tight_layout()
@@ -105,6 +121,6 @@ def save_run_figures(ds: xr.Dataset, out: str | Path) -> list[Path]:
         written.append(save_figure(plot_trajectories_3d(ds), folder / "trajectories_3d.png"))
     if "flock_contrast" in ds:
         fig, ax = plt.subplots(figsize=(6, 3.5))
-        plot_contrast(ds, ax)
+        plot_contrast(ds, ax, closed_form=_two_agent_closed_form(ds))
         written.append(save_figure(fig, folder / "contrast.png"))
     return written
