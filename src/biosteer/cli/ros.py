@@ -56,6 +56,8 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: float | None,
     with user_errors():
         spec = load_lab(lab, overrides)
     viewer = _viewer(spec.names, view, rrd)
+    click.echo(f"deploy: waiting up to 30 s for the first pose of {len(spec.names)} robots "
+               f"({', '.join(spec.names)}) on DDS domain {spec.dds.domain_id}", err=True)
     try:
         ds = deploy(spec, duration=duration, log_path=log_path, viewer=viewer)
         _summarise(ds)
