@@ -346,7 +346,8 @@ def _stop(proc: subprocess.Popen) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_a_sweep_interrupted_with_ctrl_c_and_resumed_has_every_run_exactly_once(tmp_path):
-    sweep_file = small_sweep(tmp_path, duration="10 s", replicates=4)
+    # runs long enough (~0.3 s each) that the sweep is still going when Ctrl-C lands
+    sweep_file = small_sweep(tmp_path, duration="30 s", replicates=4)
     sweep = load_sweep(sweep_file)
     out = tmp_path / "out"
     proc = _sweep_process(sweep_file, out)
