@@ -12,10 +12,12 @@ from biosteer.neighbours.knn import knn
 
 
 def assert_same(position: np.ndarray, k: int, previous: np.ndarray | None = None) -> np.ndarray:
-    idx, dist = grid_knn(position, k, previous)
+    """The grid search (chosen grid, and forced onto a sparse grid) equals the reference."""
     ref_idx, ref_dist = knn(position, k)
-    np.testing.assert_array_equal(idx, ref_idx)
-    np.testing.assert_array_equal(dist, ref_dist)
+    for sparse in (None, True):
+        idx, dist = grid_knn(position, k, previous, sparse=sparse)
+        np.testing.assert_array_equal(idx, ref_idx)
+        np.testing.assert_array_equal(dist, ref_dist)
     return idx
 
 
@@ -139,11 +141,51 @@ def test_clustered_flock_gets_smaller_cells() -> None:
     assert not grid.crowded
 
 
-def test_tight_clusters_far_apart_are_crowded() -> None:
-    """Two cells per agent cannot resolve a 0.1 m cluster in a 100 m flock: the search
-    falls back to the KD-tree (and stays exact)."""
+def test_tight_clusters_far_apart_take_the_sparse_grid() -> None:
+    """Two cells per agent cannot resolve a 0.1 m cluster in a 100 m flock: the dense grid
+    is crowded, the sparse grid is not (and the search stays exact)."""
     rng = np.random.default_rng(1)
     pos = np.concatenate([rng.normal(size=(3000, 2)) * 0.1, rng.uniform(-50, 50, (1000, 2))])
+    assert adaptive_grid(pos, 7, sparse=False).crowded
+    grid = adaptive_grid(pos, 7)
+    assert grid.sparse and not grid.crowded
+    assert grid.spec.n_cells > 2 * len(pos)
+    assert len(grid.cell_start) - 1 <= len(pos)
+    assert_same(pos, 7)
+
+
+@pytest.mark.parametrize("k", [3, 7])
+def test_tight_3d_clusters_take_the_grid_path(k: int) -> None:
+    """20 tight Gaussian clusters in a cube (the layout of ``benchmarks/scale.py``): the
+    sparse grid, not the KD-tree fallback, and exact, cold and warm."""
+    rng = np.random.default_rng(k)
+    n = 20_000
+    side = n ** (1 / 3)
+    centres = rng.uniform(0, side, (20, 3))
+    pos = centres[rng.integers(0, 20, n)] + rng.normal(size=(n, 3)) * side / 40
+    assert adaptive_grid(pos, k, sparse=False).crowded
+    grid = adaptive_grid(pos, k)
+    assert grid.sparse and not grid.crowded
+    assert grid.occupancy < 16
+    assert len(grid.table) >= 2 * (len(grid.cell_start) - 1)
+    previous = assert_same(pos, k)
+    assert_same(pos + 0.01 * rng.normal(size=pos.shape), k, previous)
+
+
+def test_isolated_agents_on_a_sparse_grid() -> None:
+    """Loners far from tiny clusters need more cells than are occupied: they scan the
+    occupied cells nearest first, and stay exact."""
+    rng = np.random.default_rng(4)
+    pos = np.concatenate([rng.normal(size=(500, 3)) * 1e-3, 1e3 + rng.normal(size=(500, 3)),
+                          rng.uniform(-1e4, 1e4, (5, 3))])
+    assert adaptive_grid(pos, 5).sparse
+    assert_same(pos, 5)
+    assert_same(pos, 5, np.tile(np.arange(1, 6), (len(pos), 1)))
+
+
+def test_agents_at_a_few_points_are_crowded() -> None:
+    """Many agents at the very same points cannot be split by any cell size: KD-tree."""
+    pos = np.repeat(np.array([[0.0, 0, 0], [100, 0, 0], [0, 100, 0]]), 200, axis=0)
     assert adaptive_grid(pos, 7).crowded
     assert_same(pos, 7)
 

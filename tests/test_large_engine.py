@@ -84,14 +84,43 @@ def test_algorithm_1_fallback_matches() -> None:
     assert_agree(ref, out)
 
 
-def test_crowded_flock_uses_kd_tree_and_agrees() -> None:
-    """Tight clusters far apart overflow the cell cap: the KD-tree path gives the same run."""
+@pytest.mark.parametrize("d", [2, 3])
+def test_clustered_flock_uses_sparse_grid_and_agrees(d: int) -> None:
+    """Tight clusters far apart overflow the dense grid's cell cap: the sparse grid (not the
+    KD-tree) gives the same run, and the same neighbours every step."""
     rng = np.random.default_rng(2)
     n = 400
-    position = np.concatenate([rng.normal(size=(300, 2)) * 0.01,
+    position = np.concatenate([rng.normal(size=(150, d)) * 0.01,
+                               20.0 + rng.normal(size=(150, d)) * 0.02,
+                               rng.uniform(-50, 50, (100, d))])
+    initial = AgentState(position, random_frames(n, d, rng), np.full(n, 0.05))
+    params = TVAParams(k=4, mu=1.0)
+    ref = simulate(make_tva(params), initial, dt=0.04, steps=20, record_every=4)
+    out = run_large_tva(initial, params, dt=0.04, steps=20, record_every=4)
+    assert_agree(ref, out)
+    engine = LargeTVA(initial, params, 0.04, list_size=6)
+    for _ in range(30):
+        engine.compute_controls(keep=True)
+        assert engine._grid is not None and engine._grid.sparse
+        assert not engine._kd_tree
+        state, controls = engine.snapshot(groups=False)
+        index, _ = knn(state.position, 4)
+        np.testing.assert_array_equal(controls.diagnostics["neighbours"].values[:, :4], index)
+        engine.advance()
+
+
+def test_crowded_flock_uses_kd_tree_and_agrees() -> None:
+    """Many agents at the very same points: no cell size splits them, the KD-tree path gives
+    the same run."""
+    rng = np.random.default_rng(2)
+    n = 400
+    position = np.concatenate([np.repeat(np.array([[0.0, 0.0], [30.0, 5.0]]), 150, axis=0),
                                rng.uniform(-50, 50, (100, 2))])
     initial = AgentState(position, random_frames(n, 2, rng), np.full(n, 0.05))
     params = TVAParams(k=4, mu=1.0)
+    engine = LargeTVA(initial, params, 0.04)
+    engine.compute_controls()
+    assert engine._kd_tree
     ref = simulate(make_tva(params), initial, dt=0.04, steps=20, record_every=4)
     out = run_large_tva(initial, params, dt=0.04, steps=20, record_every=4)
     assert_agree(ref, out)

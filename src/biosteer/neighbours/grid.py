@@ -11,15 +11,18 @@ answer stays exact however far the agents moved.
 The cell size follows the flock: about ``cell_scale`` times the mean K-th neighbour distance
 (estimated from ``previous``, else from the bounding box and refined from the occupancy of
 the first binning, which keeps clustered flocks fast), capped at ``max_cells_per_agent * n``
-cells. A flock that stays crowded under that cap (tight clusters far apart) falls back to the
-reference KD-tree search, which is exact by definition. numba is imported on first use, and
+cells. A flock that stays crowded under that cap (tight clusters far apart) is binned on a
+sparse grid instead, which stores only the occupied cells (sorted by key, found through a hash
+table about twice their number), so its cells can be as small as the clusters need; only a flock
+crowded even there (many agents at a few points) falls back to the reference KD-tree search,
+which is exact by definition. numba is imported on first use, and
 kernels are cached on disk (see ``biosteer.neighbours.numba_cache``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -37,6 +40,8 @@ CELL_SCALE = 0.7
 MAX_CELLS_PER_AGENT = 2.0
 #: mean number of agents sharing an agent's cell beyond which the KD-tree is used instead
 CROWDED_OCCUPANCY = 32.0
+#: cap on the cells of a sparse grid's bounding box (keys stay exact integers)
+SPARSE_MAX_CELLS = 2**52
 
 
 @dataclass(frozen=True)
@@ -112,6 +117,53 @@ def estimate_cell(position: FloatArray, k: int, cell_scale: float) -> float:
     return cell_scale * kth
 
 
+def _empty() -> IntArray:
+    return np.empty(0, dtype=np.int64)
+
+
+def _no_table() -> NDArray[np.int32]:
+    return np.empty(0, dtype=np.int32)
+
+
+def bin_sparse(position: FloatArray, spec: GridSpec
+               ) -> tuple[IntArray, IntArray, IntArray, NDArray[np.integer[Any]], float]:
+    """Sort of ``position`` (n, d) into the occupied cells of ``spec``.
+
+    Returns
+    -------
+    cell_start : (n_occ + 1,) int, occupied cell ``o`` holds
+        ``cell_items[cell_start[o]:cell_start[o+1]]``.
+    cell_items : (n,) int, agent slots, in cell order (increasing slot within a cell).
+    cell_key : (n_occ,) int, increasing linear keys of the occupied cells.
+    table : (T,) int (int32 below 2^31 agents), hash table key -> occupied cell (-1 empty),
+        T a power of two >= 2 n_occ.
+    occupancy : float, mean over agents of the number of agents in their cell.
+    """
+    from biosteer.neighbours import grid_kernels as gk
+
+    n = position.shape[0]
+    small: type[np.integer[Any]] = np.int32 if n < 2**31 else np.int64
+    cell_of = np.empty(n, dtype=small)
+    keys = np.empty(n, dtype=np.int64)
+    scratch = np.empty(1 << max(2 * n - 1, 3).bit_length(), dtype=small)
+    nocc = int(gk.hash_cells(position, spec.origin, spec.inv_h, spec.dims, scratch, keys,
+                             cell_of))
+    del scratch
+    by_key = np.argsort(keys[:nocc])
+    cell_key = keys[by_key]
+    del keys
+    rank = np.empty(nocc, dtype=np.int64)
+    rank[by_key] = np.arange(nocc, dtype=np.int64)
+    del by_key
+    cell_start = np.empty(nocc + 1, dtype=np.int64)
+    cell_items = np.empty(n, dtype=np.int64)
+    seen = gk.sort_cells(cell_of, rank, cell_start, cell_items)
+    del cell_of, rank
+    table = np.empty(1 << max(2 * nocc - 1, 3).bit_length(), dtype=small)
+    gk.fill_table(cell_key, table)
+    return cell_start, cell_items, cell_key, table, float(seen) / max(n, 1)
+
+
 def bin_flock(position: FloatArray, spec: GridSpec) -> tuple[IntArray, IntArray, float]:
     """Counting sort of ``position`` (n, d) into ``spec``'s cells.
 
@@ -136,8 +188,9 @@ class Grid:
     """A binned flock: ``spec``, the counting sort (see ``bin_flock``) and its occupancy.
 
     ``crowded`` is True when agents still share their cell with many others after the
-    refinement (a flock whose clusters are far smaller than its extent, with the number of
-    cells capped): a cell search would then cost more than a KD-tree, which callers use.
+    refinement (many agents at a few points): a cell search would then cost more than a
+    KD-tree, which callers use. A sparse grid (``sparse``) also has ``cell_key`` and ``table``
+    (see ``bin_sparse``); a dense one has them empty, and its cell_start covers every cell.
     """
 
     spec: GridSpec
@@ -145,17 +198,28 @@ class Grid:
     cell_items: IntArray
     occupancy: float
     crowded: bool
+    cell_key: IntArray = field(default_factory=_empty)
+    table: NDArray[np.integer[Any]] = field(default_factory=_no_table)
+
+    @property
+    def sparse(self) -> bool:
+        return self.table.size > 0
 
 
 def adaptive_grid(
     position: FloatArray, k: int, kth_mean: float | None = None, *,
     cell_scale: float = CELL_SCALE, max_cells_per_agent: float = MAX_CELLS_PER_AGENT,
+    sparse: bool | None = None,
 ) -> Grid:
     """Choose a cell size for ``position`` (n, d) and bin the flock.
 
     ``kth_mean`` (m), when known (e.g. from the last step), sets the side to ``cell_scale *
     kth_mean``; otherwise a uniform estimate is refined (up to three times) while agents see
-    far more companions in their cell than a uniform flock would (clustered flocks).
+    far more companions in their cell than a uniform flock would (clustered flocks). A flock
+    still crowded under the cap of ``max_cells_per_agent`` cells per agent is binned on a
+    sparse grid (refined the same way, without the cap, even from a known ``kth_mean``:
+    a mean over clusters and loners alike suits neither). ``sparse``: None chooses so, True
+    always bins sparse, False never does.
     """
     n, d = position.shape
     max_cells = max(int(max_cells_per_agent * n), 1)
@@ -174,7 +238,19 @@ def adaptive_grid(
         spec = grid_for(position, cell, max_cells)
         cell_start, cell_items, occupancy = bin_flock(position, spec)
     crowded = occupancy > CROWDED_OCCUPANCY + 8.0 * target
-    return Grid(spec, cell_start, cell_items, occupancy, crowded)
+    if sparse is False or not (crowded or sparse):
+        return Grid(spec, cell_start, cell_items, occupancy, crowded)
+    del cell_start, cell_items
+    if not known and crowded:
+        cell = (1.0 / spec.inv_h) * (target / occupancy) ** (1.0 / d)
+    for _ in range(4):
+        spec = grid_for(position, cell, SPARSE_MAX_CELLS)
+        cell_start, cell_items, cell_key, table, occupancy = bin_sparse(position, spec)
+        if occupancy <= 4.0 * target + 4.0:
+            break
+        cell = (1.0 / spec.inv_h) * (target / occupancy) ** (1.0 / d)
+    crowded = occupancy > CROWDED_OCCUPANCY + 8.0 * target
+    return Grid(spec, cell_start, cell_items, occupancy, crowded, cell_key, table)
 
 
 def _check_previous(previous: Any, n: int, k: int) -> IntArray:
@@ -191,7 +267,7 @@ def _check_previous(previous: Any, n: int, k: int) -> IntArray:
 
 def grid_knn(
     position: FloatArray, k: int, previous: IntArray | None = None, *,
-    cell_scale: float = CELL_SCALE,
+    cell_scale: float = CELL_SCALE, sparse: bool | None = None,
 ) -> tuple[IntArray, FloatArray]:
     """The ``k`` nearest other agents of every agent, exactly as ``knn`` returns them.
 
@@ -202,6 +278,7 @@ def grid_knn(
     previous : (n, >= k) int, optional: neighbours from the previous step (any valid indices
         other than the agent itself; only a starting bound, never trusted).
     cell_scale : float, cell side over the mean K-th distance.
+    sparse : bool, optional, see ``adaptive_grid``.
 
     Returns
     -------
@@ -230,7 +307,7 @@ def grid_knn(
     kth_mean = None
     if prev is not None:
         kth_mean = float(np.linalg.norm(pos[prev[:, k - 1]] - pos, axis=1).mean())
-    grid = adaptive_grid(pos, k, kth_mean, cell_scale=cell_scale)
+    grid = adaptive_grid(pos, k, kth_mean, cell_scale=cell_scale, sparse=sparse)
     if grid.crowded:
         return knn(pos, k)
     spec, cell_start, order = grid.spec, grid.cell_start, grid.cell_items
@@ -251,8 +328,9 @@ def grid_knn(
     out_slot = np.empty((n, k), dtype=np.int64)
     out_dist = np.empty((n, k))
     with kernel_threads(n):
-        gk.knn_all(spos, order, cell_start, slots, spec.origin, spec.dims, spec.inv_h,
-                   spec.margin, k, warm, out_slot, out_dist, gk.n_chunks(n))
+        gk.knn_all(spos, order, cell_start, slots, grid.cell_key, grid.table, spec.origin,
+                   spec.dims, spec.inv_h, spec.margin, k, warm, out_slot, out_dist,
+                   gk.n_chunks(n))
     index = np.empty((n, k), dtype=np.int64)
     distance = np.empty((n, k))
     index[order] = order[out_slot]

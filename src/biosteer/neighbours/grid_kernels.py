@@ -4,7 +4,11 @@ Imported lazily (by ``biosteer.neighbours.grid`` and the large-flock engine), ne
 ``import biosteer``. The grid is stored as a counting sort: cell ``c`` holds the agents
 ``cell_items[cell_start[c]:cell_start[c + 1]]`` (increasing agent slot). Cell coordinates are
 ``q_a = floor((r_a - origin_a) * inv_h)`` clipped to ``[0, dims_a)``; a 2D grid is a 3D grid
-with ``dims[2] = 1``.
+with ``dims[2] = 1``. A sparse grid (``table`` non-empty) stores only the occupied cells: the
+occupied cell ``o`` has the linear key ``cell_key[o] = (q_0 * dims_1 + q_1) * dims_2 + q_2``
+(increasing in ``o``) and holds ``cell_items[cell_start[o]:cell_start[o + 1]]``; ``table`` is an
+open-addressing hash table (linear probing, a power of two long) of occupied-cell numbers, -1
+where empty. A dense grid passes empty ``cell_key`` and ``table``: cell ``c`` is its key.
 
 Exactness. Candidates are ranked by ``(sqrt(d2), id)`` with ``d2`` summed over the axes in order,
 exactly as the reference (scipy's cKDTree, then a lexicographic sort by distance and index) ranks
@@ -65,6 +69,97 @@ def bin_agents(position, origin, inv_h, dims, cell_start, cell_items, cell_of):
     return seen
 
 
+#: odd multiplier of the cell-key hash (2^64 / golden ratio, as a signed 64-bit integer)
+HASH_MULTIPLIER = -7046029254386353131
+
+
+@nb.njit(cache=True, error_model="numpy")
+def cell_key_of(position, i, origin, inv_h, dims):
+    """Linear key of the cell of agent ``i``."""
+    d = position.shape[1]
+    c = 0
+    for a in range(3):
+        q = 0
+        if a < d:
+            f = math.floor((position[i, a] - origin[a]) * inv_h)
+            q = int(min(max(f, 0.0), dims[a] - 1.0))
+        c = c * dims[a] + q
+    return c
+
+
+@nb.njit(cache=True, error_model="numpy")
+def hash_slot(key, mask):
+    """First probe of ``key`` in a table of ``mask + 1`` slots."""
+    h = key * HASH_MULTIPLIER
+    h ^= h >> 31
+    return h & mask
+
+
+@nb.njit(cache=True, error_model="numpy")
+def hash_cells(position, origin, inv_h, dims, table, cell_key, cell_of):
+    """Occupied cells of the agents, numbered in order of first appearance; returns their
+    number ``n_occ``.
+
+    table : (T,) int, T a power of two >= 2 n, scratch (written); cell_key : (n,) int,
+    ``cell_key[:n_occ]`` receives the keys; cell_of : (n,) int, each agent's cell number.
+    """
+    n = position.shape[0]
+    mask = table.shape[0] - 1
+    table[:] = -1
+    nocc = 0
+    for i in range(n):
+        c = cell_key_of(position, i, origin, inv_h, dims)
+        h = hash_slot(c, mask)
+        while True:
+            o = table[h]
+            if o < 0:
+                table[h] = nocc
+                cell_key[nocc] = c
+                o = nocc
+                nocc += 1
+                break
+            if cell_key[o] == c:
+                break
+            h = (h + 1) & mask
+        cell_of[i] = o
+    return nocc
+
+
+@nb.njit(cache=True, error_model="numpy")
+def sort_cells(cell_of, rank, cell_start, cell_items):
+    """Counting sort of the agents by ``rank[cell_of[i]]`` (the cell's place in key order);
+    returns ``sum_c count_c^2``. cell_start : (n_occ + 1,), cell_items : (n,), written."""
+    n = cell_of.shape[0]
+    nocc = cell_start.shape[0] - 1
+    cell_start[:] = 0
+    for i in range(n):
+        cell_of[i] = rank[cell_of[i]]
+        cell_start[cell_of[i]] += 1
+    seen = 0
+    for c in range(nocc):
+        seen += cell_start[c] * cell_start[c]
+    for c in range(1, nocc):
+        cell_start[c] += cell_start[c - 1]
+    for i in range(n - 1, -1, -1):
+        c = cell_of[i]
+        cell_start[c] -= 1
+        cell_items[cell_start[c]] = i
+    cell_start[nocc] = n
+    return seen
+
+
+@nb.njit(cache=True, error_model="numpy")
+def fill_table(cell_key, table):
+    """The hash table of the (distinct) keys ``cell_key``: slot -> cell number, -1 empty."""
+    mask = table.shape[0] - 1
+    table[:] = -1
+    for o in range(cell_key.shape[0]):
+        h = hash_slot(cell_key[o], mask)
+        while table[h] >= 0:
+            h = (h + 1) & mask
+        table[h] = o
+
+
 @nb.njit(cache=True, error_model="numpy")
 def before(d2a, ida, d2b, idb):
     """``(sqrt(d2a), ida) < (sqrt(d2b), idb)``, taking square roots only for near ties (two
@@ -95,9 +190,51 @@ def _cell_coord(f, dim):
     return int(min(max(math.floor(f), 0.0), dim - 1.0))
 
 
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _take(s0, s1, i, x0, x1, x2, position, ids, cell_items, kk, bd2, bslot, cnt, lim, bound):
+    """Offer the agents ``cell_items[s0:s1]`` to slot ``i``'s list ``bd2``, ``bslot`` (its
+    first ``cnt`` entries, sorted); returns the new ``cnt``, ``lim`` and ``bound``. Inlined
+    (numba IR), so that no call counts references."""
+    d = position.shape[1]
+    for t in range(s0, s1):
+        j = cell_items[t]
+        if j == i:
+            continue
+        dx = x0 - position[j, 0]
+        dy = x1 - position[j, 1]
+        d2 = dx * dx + dy * dy
+        if d == 3:
+            dz = x2 - position[j, 2]
+            d2 += dz * dz
+        if d2 > lim:
+            continue
+        p = cnt
+        while p > 0:
+            e = bd2[p - 1]
+            if d2 > e and d2 - e > 1e-15 * d2:
+                break
+            clearly = d2 < e and e - d2 > 1e-15 * e
+            if not (clearly or before(d2, ids[j], e, ids[bslot[p - 1]])):
+                break
+            p -= 1
+        if p >= kk or (p > 0 and bslot[p - 1] == j):
+            continue
+        for u in range(cnt if cnt < kk else kk - 1, p, -1):
+            bd2[u] = bd2[u - 1]
+            bslot[u] = bslot[u - 1]
+        bd2[p] = d2
+        bslot[p] = j
+        if cnt < kk:
+            cnt += 1
+        if cnt == kk:
+            lim = bd2[kk - 1] * (1.0 + 1e-14)
+            bound = math.sqrt(bd2[kk - 1])
+    return cnt, lim, bound
+
+
 @nb.njit(cache=True, error_model="numpy")
-def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, dims, inv_h,
-              margin, shift, slop, out_slot, out_key, row0):
+def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, cell_key, table, origin,
+              dims, inv_h, margin, shift, slop, out_slot, out_key, row0):
     """Top ``kk`` (by ``(distance, id)``) of the slots ``i0 <= i < i1``.
 
     Parameters
@@ -106,7 +243,8 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
         must hold m >= kk distinct other agents, or a -1 (that row is searched cold). It may
         be the array ``out_slot`` itself (a row is read before it is written).
     position : (n, d) float, metres; ids : (n,) int, agent index used to break ties.
-    cell_start, cell_items, origin, dims, inv_h, margin : the grid (see ``bin_agents``).
+    cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin : the grid (dense
+        or sparse, see the module notes and ``bin_agents``).
     shift : (3,) float, m; slop : float, m. The grid may index other positions ``g`` of the
         same slots (e.g. those of an earlier step) provided ``|position_j - shift - g_j| <=
         slop`` for every slot: the query point is then ``position_i - shift`` and every bound
@@ -119,6 +257,9 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
     -------
     float : sum of the K-th distances of the rows (m).
 
+    On a sparse grid, once the blocks walked add up to more cells than are occupied (an
+    isolated agent), the occupied cells are scanned instead: those within the bound given by
+    the kk + 1 nearest of them.
     Every candidate is handled inline: numba would count references on every call that
     passes arrays, which costs more than the distance itself.
     """
@@ -127,6 +268,10 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
     bslot = np.empty(kk, dtype=np.int64)
     have_warm = warm.shape[0] == position.shape[0] and warm.shape[1] >= kk
     slack = (1.0 + PRUNE_SLACK) * inv_h
+    sparse = table.shape[0] > 0
+    mask = table.shape[0] - 1
+    nocc = cell_key.shape[0]
+    budget = nocc + 64.0
     total = 0.0
     for i in range(i0, i1):
         x0 = position[i, 0]
@@ -158,6 +303,7 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
         c1 = _cell_coord(f1, dims[1])
         c2 = _cell_coord(f2, dims[2])
         ring = -1 if lim < math.inf else 0
+        walked = 0.0
         while True:
             if ring < 0:
                 reach = (bound + slop) * slack + 2.0 * margin + 1e-300
@@ -174,6 +320,35 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
                 hi1 = min(c1 + ring, dims[1] - 1)
                 lo2 = max(c2 - ring, 0)
                 hi2 = min(c2 + ring, dims[2] - 1)
+            walked += (hi0 - lo0 + 1.0) * (hi1 - lo1 + 1.0) * (hi2 - lo2 + 1.0)
+            if sparse and walked > budget:
+                # more cells to walk than are occupied: scan the occupied ones instead
+                gaps = np.empty(nocc)
+                for o in range(nocc):
+                    key = cell_key[o]
+                    rest = key // dims[2]
+                    g0 = _gap(rest // dims[1], f0)
+                    g1 = _gap(rest % dims[1], f1)
+                    g2 = _gap(key % dims[2], f2)
+                    gaps[o] = g0 * g0 + g1 * g1 + g2 * g2
+                first = -1.0
+                if lim == math.inf:
+                    # the kk + 1 nearest cells hold kk other agents at least: a bound
+                    q = min(kk, nocc - 1)
+                    first = np.partition(gaps.copy(), q)[q]
+                    for o in range(nocc):
+                        if gaps[o] <= first:
+                            cnt, lim, bound = _take(cell_start[o], cell_start[o + 1], i, x0, x1,
+                                                    x2, position, ids, cell_items, kk, bd2,
+                                                    bslot, cnt, lim, bound)
+                for o in range(nocc):
+                    thr = (bound + slop) * slack + 2.0 * margin + 1e-300
+                    if gaps[o] <= first or gaps[o] > thr * thr:
+                        continue
+                    cnt, lim, bound = _take(cell_start[o], cell_start[o + 1], i, x0, x1, x2,
+                                            position, ids, cell_items, kk, bd2, bslot, cnt,
+                                            lim, bound)
+                break
             for q0 in range(lo0, hi0 + 1):
                 g0 = _gap(q0, f0)
                 e0 = abs(q0 - c0)
@@ -189,39 +364,19 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
                             if g0 * g0 + g1 * g1 + g2 * g2 > thr * thr:
                                 continue
                         c = (q0 * dims[1] + q1) * dims[2] + q2
-                        for t in range(cell_start[c], cell_start[c + 1]):
-                            j = cell_items[t]
-                            if j == i:
-                                continue
-                            dx = x0 - position[j, 0]
-                            dy = x1 - position[j, 1]
-                            d2 = dx * dx + dy * dy
-                            if d == 3:
-                                dz = x2 - position[j, 2]
-                                d2 += dz * dz
-                            if d2 > lim:
-                                continue
-                            p = cnt
-                            while p > 0:
-                                e = bd2[p - 1]
-                                if d2 > e and d2 - e > 1e-15 * d2:
+                        if sparse:
+                            h = hash_slot(c, mask)
+                            while True:
+                                o = table[h]
+                                if o < 0 or cell_key[o] == c:
                                     break
-                                clearly = d2 < e and e - d2 > 1e-15 * e
-                                if not (clearly or before(d2, ids[j], e, ids[bslot[p - 1]])):
-                                    break
-                                p -= 1
-                            if p >= kk or (p > 0 and bslot[p - 1] == j):
+                                h = (h + 1) & mask
+                            if o < 0:
                                 continue
-                            for u in range(cnt if cnt < kk else kk - 1, p, -1):
-                                bd2[u] = bd2[u - 1]
-                                bslot[u] = bslot[u - 1]
-                            bd2[p] = d2
-                            bslot[p] = j
-                            if cnt < kk:
-                                cnt += 1
-                            if cnt == kk:
-                                lim = bd2[kk - 1] * (1.0 + 1e-14)
-                                bound = math.sqrt(bd2[kk - 1])
+                            c = o
+                        cnt, lim, bound = _take(cell_start[c], cell_start[c + 1], i, x0, x1, x2,
+                                                position, ids, cell_items, kk, bd2, bslot, cnt,
+                                                lim, bound)
             if ring < 0:
                 break
             # stop once every cell beyond the visited block is farther than the K-th
@@ -254,8 +409,8 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, origin, d
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def knn_all(position, ids, cell_start, cell_items, origin, dims, inv_h, margin, kk, warm,
-            out_slot, out_key, nchunk):
+def knn_all(position, ids, cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin,
+            kk, warm, out_slot, out_key, nchunk):
     """``knn_range`` over all slots, ``nchunk`` work units shared among the threads.
 
     Returns the sum over agents of the K-th distance (m), for choosing the next cell size.
@@ -266,8 +421,8 @@ def knn_all(position, ids, cell_start, cell_items, origin, dims, inv_h, margin, 
     kth = np.zeros(nchunk)
     for ch in nb.prange(nchunk):
         kth[ch] = knn_range(ch * per, min(n, (ch + 1) * per), kk, warm, position, ids,
-                            cell_start, cell_items, origin, dims, inv_h, margin, np.zeros(3),
-                            0.0, out_slot, out_key, 0)
+                            cell_start, cell_items, cell_key, table, origin, dims, inv_h,
+                            margin, np.zeros(3), 0.0, out_slot, out_key, 0)
     return kth.sum()
 
 

@@ -39,8 +39,8 @@ class LargeTVA:
     delta_max``, where ``delta_j`` is how far agent j strayed from its rebuild position moved with
     the flock's mean drift: then no outsider can be nearer. A row that cannot be proven is searched
     exactly on the rebuild grid (a rescue); the lists are rebuilt when one step needs rescues for
-    1/32 of the rows or the rescues since the last rebuild reach n/2. A flock too crowded for the
-    grid uses the KD-tree.
+    1/32 of the rows or the rescues since the last rebuild reach n/2. Clustered flocks use a sparse
+    grid (see ``biosteer.neighbours.grid``); a flock too crowded even for it uses the KD-tree.
 
     Parameters
     ----------
@@ -157,9 +157,9 @@ class LargeTVA:
         self.bound = np.empty((n, 2))
         self.tier = self._tier(k, m)
         spec = grid.spec
-        lk.build_lists(self.position, self.ids, grid.cell_start, self._arange, spec.origin,
-                       spec.dims, spec.inv_h, spec.margin, warm, self.lists, self.tier,
-                       self.bound, gk.n_chunks(n))
+        lk.build_lists(self.position, self.ids, grid.cell_start, self._arange, grid.cell_key,
+                       grid.table, spec.origin, spec.dims, spec.inv_h, spec.margin, warm,
+                       self.lists, self.tier, self.bound, gk.n_chunks(n))
         self.ref = np.empty((0, self.dim))
         self.ref = self.position.copy()
         self._ref_scale = float(np.abs(self.ref).max())
@@ -223,7 +223,8 @@ class LargeTVA:
             self.position, self.frame, self.speed, self.ids, self.lists, self.tier, self.bound,
             self.ref,
             self.shift, self.dmax, slop, k, float(self.params.mu),
-            float(self.params.fallback_tol), grid.cell_start, self._arange, spec.origin,
+            float(self.params.fallback_tol), grid.cell_start, self._arange, grid.cell_key,
+            grid.table, spec.origin,
             spec.dims, spec.inv_h, spec.margin, self.curvature, keep, chosen, theta, fallback,
             defined, extra, gk.n_chunks(n),
         ).sum(axis=0)

@@ -60,8 +60,8 @@ def renumber(lists, order, inverse):
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def build_lists(position, ids, cell_start, cell_items, origin, dims, inv_h, margin, warm,
-                lists, tier, bound, nchunk):
+def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, dims, inv_h,
+                margin, warm, lists, tier, bound, nchunk):
     """Candidate lists: the ``m`` nearest of every slot (``lists`` (n, m), written, sorted)
     and ``bound`` (n, 2), the distances of the ``tier``-th and of the m-th (``inf`` when the
     list holds everyone): every agent outside the first ``tier`` entries is at least
@@ -75,8 +75,8 @@ def build_lists(position, ids, cell_start, cell_items, origin, dims, inv_h, marg
     for ch in nb.prange(nchunk):
         i0 = ch * per
         i1 = min(n, i0 + per)
-        knn_range(i0, i1, m, warm, position, ids, cell_start, cell_items, origin, dims, inv_h,
-                  margin, np.zeros(3), 0.0, lists, np.empty((0, m)), 0)
+        knn_range(i0, i1, m, warm, position, ids, cell_start, cell_items, cell_key, table,
+                  origin, dims, inv_h, margin, np.zeros(3), 0.0, lists, np.empty((0, m)), 0)
         for i in range(i0, i1):
             for col in range(2):
                 j = lists[i, tier - 1] if col == 0 else lists[i, m - 1]
@@ -91,7 +91,8 @@ def build_lists(position, ids, cell_start, cell_items, origin, dims, inv_h, marg
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, shift, dmax, slop, k, mu,
                  tol,
-                 cell_start, cell_items, origin, dims, inv_h, margin, curvature, keep, chosen,
+                 cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin, curvature,
+                 keep, chosen,
                  theta, fallback, defined, extra, nchunk):
     """Exact neighbours from the candidate lists, and the TVA law (Algorithm 1), every slot.
 
@@ -108,7 +109,8 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, shift, dm
         all j, so an outsider is now farther than ``bound_i - delta_i - dmax``. slop : float,
         m, absolute rounding allowance.
     k : int, K; mu : float, 1/s; tol : float, Algorithm 1's relative tolerance.
-    cell_start, cell_items, origin, dims, inv_h, margin : the grid of ``ref``, searched for
+    cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin : the grid of
+        ``ref`` (dense or sparse, see ``biosteer.neighbours.grid_kernels``), searched for
         a row whose list cannot be proven to hold its K + 1 nearest.
     curvature : (n, d - 1) float, 1/m, written.
     keep : bool, also write ``chosen`` (n, K) (the K nearest slots), ``theta`` (n,)
@@ -197,8 +199,9 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, shift, dm
                     break
             if not proven:
                 n_unproven += 1.0
-                knn_range(i, i + 1, kq, lists, position, ids, cell_start, cell_items, origin,
-                          dims, inv_h, margin, shift, dmax + slop, wide, no_key, i)
+                knn_range(i, i + 1, kq, lists, position, ids, cell_start, cell_items, cell_key,
+                          table, origin, dims, inv_h, margin, shift, dmax + slop, wide, no_key,
+                          i)
                 for t in range(kq):
                     sl[t] = wide[0, t]
             # Algorithm 1 on the K nearest, then the K + 1 nearest if their mean vanishes
