@@ -63,7 +63,7 @@ def summary_table(ds: xr.Dataset, title: str) -> Table:
     table.add_column("quantity")
     table.add_column("final value", justify="right")
     rows: list[tuple[str, Any]] = [
-        ("agents", ds.sizes["agent"]),
+        ("agents recorded", ds.sizes["agent"]),
         ("simulated time [s]", f"{float(ds['time'][-1]):.2f}"),
     ]
     if "flock_contrast" in ds:
