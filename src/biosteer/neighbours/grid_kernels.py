@@ -36,6 +36,25 @@ PRUNE_SLACK = 1e-12
 
 
 @nb.njit(cache=True, error_model="numpy")
+def _counting_sort(cell_of, cell_start, cell_items, ncells):
+    """Given per-cell counts in ``cell_start[:ncells]``, turn them into start offsets and fill
+    ``cell_items`` with agent indices in cell order (stable: ascending index within a cell).
+    Returns the sum of squared occupancies (the pair-work estimate)."""
+    n = cell_of.shape[0]
+    seen = 0
+    for c in range(ncells):
+        seen += cell_start[c] * cell_start[c]
+    for c in range(1, ncells):
+        cell_start[c] += cell_start[c - 1]
+    for i in range(n - 1, -1, -1):
+        c = cell_of[i]
+        cell_start[c] -= 1
+        cell_items[cell_start[c]] = i
+    cell_start[ncells] = n
+    return seen
+
+
+@nb.njit(cache=True, error_model="numpy")
 def bin_agents(position, origin, inv_h, dims, cell_start, cell_items, cell_of):
     """Counting sort of the agents into cells; returns ``sum_c count_c^2`` (occupancy seen).
 
@@ -56,17 +75,7 @@ def bin_agents(position, origin, inv_h, dims, cell_start, cell_items, cell_of):
             c = c * dims[a] + q
         cell_of[i] = c
         cell_start[c] += 1
-    seen = 0
-    for c in range(ncells):
-        seen += cell_start[c] * cell_start[c]
-    for c in range(1, ncells):
-        cell_start[c] += cell_start[c - 1]
-    for i in range(n - 1, -1, -1):
-        c = cell_of[i]
-        cell_start[c] -= 1
-        cell_items[cell_start[c]] = i
-    cell_start[ncells] = n
-    return seen
+    return _counting_sort(cell_of, cell_start, cell_items, ncells)
 
 
 #: odd multiplier of the cell-key hash (2^64 / golden ratio, as a signed 64-bit integer)
@@ -135,17 +144,7 @@ def sort_cells(cell_of, rank, cell_start, cell_items):
     for i in range(n):
         cell_of[i] = rank[cell_of[i]]
         cell_start[cell_of[i]] += 1
-    seen = 0
-    for c in range(nocc):
-        seen += cell_start[c] * cell_start[c]
-    for c in range(1, nocc):
-        cell_start[c] += cell_start[c - 1]
-    for i in range(n - 1, -1, -1):
-        c = cell_of[i]
-        cell_start[c] -= 1
-        cell_items[cell_start[c]] = i
-    cell_start[nocc] = n
-    return seen
+    return _counting_sort(cell_of, cell_start, cell_items, nocc)
 
 
 @nb.njit(cache=True, error_model="numpy")
