@@ -267,13 +267,16 @@ def _run_on_dask(sweep: Sweep, pending: Sequence[int], writer: _Writer, schedule
     try:
         if scheduler is None:
             # the scheduler's HTTP server (health, metrics; the dashboard only if asked for)
-            # gets a free port on 127.0.0.1 rather than the shared default 8787
+            # gets a free port on 127.0.0.1 rather than the shared default 8787. Workers log
+            # only CRITICAL: at shutdown a worker's heartbeat can race the scheduler closing
+            # and log a CommClosedError traceback that means nothing; a failing run still
+            # reaches the client as its exception and is reported per run.
             with _children_ignore_sigint():
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
                                        processes=True, host="127.0.0.1",
                                        dashboard_address=dashboard or "127.0.0.1:0",
                                        scheduler_kwargs={"dashboard": dashboard is not None},
-                                       silence_logs=logging.ERROR)
+                                       silence_logs=logging.CRITICAL)
             client = Client(cluster)
         else:
             client = _connect(Client, scheduler)
