@@ -35,31 +35,50 @@ def _viewer(names: Any, view: bool, rrd: Path | None) -> Any:
 @click.command("deploy")
 @click.argument("lab", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @_SET
-@click.option("--duration", type=float, default=None, help="Seconds to run (default: the lab's).")
+@click.option("--duration", default=None, metavar="TIME",
+              help="How long to run, e.g. 90, '90 s', '2 min' (default: the lab's); 0 runs "
+                   "until Ctrl-C / SIGTERM.")
+@click.option("--wait", "wait_s", default="30 s", show_default=True, metavar="TIME",
+              help="How long to wait for every robot's first pose.")
 @click.option("--log", "log_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="MCAP log of every tick (default: [log] path of the lab file).")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Also save the run as a NetCDF results file.")
 @_VIEW
 @_RRD
-def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: float | None,
+def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: str | None, wait_s: str,
                log_path: Path | None, out: Path | None, view: bool, rrd: Path | None) -> None:
     """Run the law of LAB (a LAB.toml) on its robots over ROS 2 / DDS.
 
     Every robot gets a zero command when the run ends, on Ctrl-C, SIGTERM or any error.
-    Exit code 3: every pose was lost (e.g. the motion capture or test-bed died).
+    A run with a duration that is interrupted exits with 130 (SIGINT) or 143 (SIGTERM); a run
+    until stopped (duration 0) ends cleanly on the first Ctrl-C, with its summary, --out file
+    and log. Exit code 3: every pose was lost (e.g. the motion capture or test-bed died).
     """
     from biosteer.runtime.deploy import LostPoses, deploy
     from biosteer.runtime.lab import load_lab
     from biosteer.runtime.safety import Shutdown
+    from biosteer.units import TIME, to_si
 
     with user_errors():
         spec = load_lab(lab, overrides)
+        run_for = None if duration is None else to_si(duration, TIME, "--duration")
+        wait = to_si(wait_s, TIME, "--wait")
+        if run_for is not None and not run_for >= 0:
+            raise ValueError(f"--duration: must be >= 0 s (0 = until stopped), got {duration}")
+        if not wait > 0:
+            raise ValueError(f"--wait: must be > 0 s, got {wait_s}")
+    until_stopped = (spec.duration if run_for is None else run_for) == 0
     viewer = _viewer(spec.names, view, rrd)
-    click.echo(f"deploy: waiting up to 30 s for the first pose of {len(spec.names)} robots "
-               f"({', '.join(spec.names)}) on DDS domain {spec.dds.domain_id}", err=True)
+    click.echo(f"deploy: waiting up to {wait:g} s for the first pose of {len(spec.names)} "
+               f"robots ({', '.join(spec.names)}) on DDS domain {spec.dds.domain_id}"
+               + ("; then running until Ctrl-C" if until_stopped else ""), err=True)
     try:
-        ds = deploy(spec, duration=duration, log_path=log_path, viewer=viewer)
+        ds = deploy(spec, duration=run_for, log_path=log_path, viewer=viewer,
+                    start_timeout=wait)
+        if ds.attrs.get("stopped_by"):
+            click.echo(f"deploy: {ds.attrs['stopped_by']} after "
+                       f"{float(ds['time'].values[-1]):.2f} s; every robot stopped", err=True)
         _summarise(ds)
         if out is not None:
             from biosteer.io.netcdf import save_result

@@ -12,6 +12,7 @@ The loop never asks which backend it drives: simulated ones advance their physic
 
 from __future__ import annotations
 
+import math
 import time as _time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -79,13 +80,17 @@ class _PoseHold:
         return PoseBatch(self.position.copy(), self.heading.copy(), self.stamp.copy(), fresh)
 
 
-def wait_for_poses(backend: RobotBackend, period: float, timeout: float) -> PoseBatch:
+def wait_for_poses(backend: RobotBackend, period: float, timeout: float,
+                   should_stop: Callable[[], bool] | None = None) -> PoseBatch:
     """Poll ``backend`` every ``period`` s until every robot has a valid pose.
 
-    Raises ``RuntimeError`` naming the robots still missing after ``timeout`` s.
+    Raises ``RuntimeError`` naming the robots still missing after ``timeout`` s, or at once
+    when ``should_stop`` returns True.
     """
     start = backend.now()
     while True:
+        if should_stop is not None and should_stop():
+            raise RuntimeError("the loop was stopped while waiting for the first poses")
         poses = backend.read_poses()
         ok = np.asarray(poses.valid, dtype=bool) & np.isfinite(poses.heading)
         if np.all(ok):
@@ -118,6 +123,8 @@ def run_control_loop(
     config : ControllerConfig (speeds, saturation, sonar avoidance).
     rate_hz : float, Hz, control rate (the paper: 25 Hz).
     duration : float, s, a whole number of periods; ticks ``0 .. duration * rate_hz``.
+        ``math.inf`` runs until ``should_stop`` returns True (or an exception, e.g. a signal,
+        ends it); the history then grows as the run goes.
     on_tick : called after each tick with its TickRecord.
     should_stop : checked before each tick; True ends the run early (the result is trimmed).
     start_timeout : float, s on the backend's clock to wait for every robot's first pose.
@@ -136,15 +143,16 @@ def run_control_loop(
     if not rate_hz > 0:
         raise ValueError(f"rate_hz: must be > 0, got {rate_hz!r}")
     period = 1.0 / rate_hz
-    n_ticks = n_steps_for(duration, period)
+    endless = duration == math.inf
+    n_ticks = None if endless else n_steps_for(duration, period)
     n = len(backend.names)
-    hold = _PoseHold(wait_for_poses(backend, period, start_timeout))
-    recorder = MemoryRecorder(n_ticks + 1)
+    hold = _PoseHold(wait_for_poses(backend, period, start_timeout, should_stop))
+    recorder = MemoryRecorder(None if n_ticks is None else n_ticks + 1)
     t0 = backend.now()
     slot = 0
     missed = 0
     k = 0
-    while k <= n_ticks:
+    while n_ticks is None or k <= n_ticks:
         if should_stop is not None and should_stop():
             break
         deadline = t0 + k * period
@@ -152,7 +160,9 @@ def run_control_loop(
             backend.wait_until(deadline)
         lateness = backend.now() - deadline
         if lateness > period:
-            skip = min(int(lateness / period), n_ticks - k)
+            skip = int(lateness / period)
+            if n_ticks is not None:
+                skip = min(skip, n_ticks - k)
             if skip > 0:
                 missed += skip
                 k += skip

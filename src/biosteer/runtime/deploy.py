@@ -84,7 +84,9 @@ def deploy(
     Parameters
     ----------
     lab : Lab (robots, topics, law, rate, limits, arena, pose source, log settings).
-    duration : s, overrides ``lab.duration``.
+    duration : s, overrides ``lab.duration``; 0 or ``math.inf``: run until SIGINT / SIGTERM
+        (the first signal ends the run after its tick and the run's Dataset is returned, its
+        ``stopped_by`` attribute naming the signal; a second one raises ``Shutdown``).
     log_path : MCAP file; default ``lab.log.path`` ("" = no log).
     backend : the robots; default ``Ros2Backend.from_lab(lab)`` (DDS configured from
         ``lab.dds``).
@@ -100,12 +102,12 @@ def deploy(
     ``sent_turn_rate`` (time, agent): the commands after the safety layer.
     """
     from biosteer.robots.loop import run_control_loop
-    from biosteer.runtime.safety import SafeBackend
+    from biosteer.runtime.safety import SafeBackend, StopRequest
 
     run_for = lab.duration if duration is None else duration
-    if not run_for > 0:
-        raise ValueError("duration: deploy needs a duration > 0 s (set `duration` in the lab "
-                         "file or --duration)")
+    if not run_for >= 0:
+        raise ValueError(f"duration: must be >= 0 s (0 = until stopped), got {run_for}")
+    stop = StopRequest() if run_for in (0.0, math.inf) else None
     if backend is None:
         from biosteer.runtime import dds
         from biosteer.runtime.ros2_backend import Ros2Backend
@@ -144,16 +146,17 @@ def deploy(
         if on_tick is not None:
             on_tick(rec)
 
-    def lost() -> bool:
+    def should_stop() -> bool:
         last = state["last_fresh"]
         if not math.isnan(last) and safe.now() - last > lost_timeout:
             raise LostPoses(f"no fresh pose from any robot for {lost_timeout:g} s: stopped")
-        return False
+        return stop is not None and stop()
 
     try:
-        with safe.guard():
+        with safe.guard(stop):
             ds = run_control_loop(safe, lab.build_law(), lab.controller, rate_hz=lab.rate,
-                                  duration=run_for, on_tick=tick, should_stop=lost,
+                                  duration=math.inf if stop is not None else run_for,
+                                  on_tick=tick, should_stop=should_stop,
                                   start_timeout=start_timeout,
                                   attrs={"lab": lab.text, "backend": type(backend).__name__})
     finally:
@@ -164,4 +167,6 @@ def deploy(
         sent_forward_speed=(a, np.asarray(sent_v)[: ds.sizes["time"]], {"units": "m/s"}),
         sent_turn_rate=(a, np.asarray(sent_w)[: ds.sizes["time"]], {"units": "rad/s"}),
     )
+    if stop is not None:
+        ds.attrs["stopped_by"] = stop.name
     return ds

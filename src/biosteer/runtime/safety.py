@@ -110,6 +110,22 @@ class Shutdown(Exception):
         self.signum = signum
 
 
+@dataclass
+class StopRequest:
+    """Set by the first SIGINT / SIGTERM of a run until stopped (``SafeBackend.guard``)."""
+
+    signum: int | None = None
+
+    def __call__(self) -> bool:
+        """True once a stop was asked for (usable as the loop's ``should_stop``)."""
+        return self.signum is not None
+
+    @property
+    def name(self) -> str:
+        """The signal's name, e.g. ``"SIGINT"`` ("" before any)."""
+        return "" if self.signum is None else signal.Signals(self.signum).name
+
+
 class SafeBackend:
     """``RobotBackend`` wrapper enforcing pose validation, the watchdog, limits and e-stop.
 
@@ -204,15 +220,20 @@ class SafeBackend:
             self.last_command = zero
 
     @contextlib.contextmanager
-    def guard(self) -> Iterator[SafeBackend]:
+    def guard(self, stop: StopRequest | None = None) -> Iterator[SafeBackend]:
         """Stop every robot when the block exits, however it exits.
 
         In the main thread SIGINT and SIGTERM raise ``Shutdown`` inside the block (previous
-        handlers are restored afterwards).
+        handlers are restored afterwards). With ``stop`` (a run until stopped) the first
+        signal only sets ``stop``, so the loop ends after its current tick and returns what
+        it recorded; a second signal raises ``Shutdown``.
         """
         previous: dict[signal.Signals, Any] = {}
         if threading.current_thread() is threading.main_thread():
             def handler(signum: int, _frame: FrameType | None) -> None:
+                if stop is not None and stop.signum is None:
+                    stop.signum = signum
+                    return
                 raise Shutdown(signum)
 
             for sig in (signal.SIGINT, signal.SIGTERM):

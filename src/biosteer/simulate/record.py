@@ -36,15 +36,21 @@ class Recorder(Protocol):
 
 
 class MemoryRecorder:
-    """Keeps ``n_records`` snapshots in preallocated arrays and builds a Dataset at the end."""
+    """Keeps ``n_records`` snapshots in preallocated arrays and builds a Dataset at the end.
 
-    def __init__(self, n_records: int) -> None:
-        self.n_records = n_records
+    ``n_records=None`` records open-ended runs (a robot run until stopped): the arrays start
+    small and double when full, and ``finish`` returns only the slots written.
+    """
+
+    def __init__(self, n_records: int | None) -> None:
+        self.growable = n_records is None
+        self.n_records = 256 if n_records is None else n_records
         self._arrays: dict[str, NDArray[Any]] = {}
         self._dims: dict[str, tuple[str, ...]] = {}
         self._attrs: dict[str, Mapping[str, str]] = {}
-        self._time = np.empty(n_records)
+        self._time = np.empty(self.n_records)
         self._dim: int | None = None
+        self._written = 0
 
     def _put(self, name: str, dims: tuple[str, ...], slot: int, value: Any,
              attrs: Mapping[str, str]) -> None:
@@ -55,7 +61,21 @@ class MemoryRecorder:
             self._attrs[name] = attrs
         self._arrays[name][slot] = value
 
+    def _grow(self, slot: int) -> None:
+        size = self.n_records
+        while size <= slot:
+            size *= 2
+        self._time = np.resize(self._time, size)
+        for name, arr in self._arrays.items():
+            grown = np.empty((size, *arr.shape[1:]), dtype=arr.dtype)
+            grown[: self.n_records] = arr
+            self._arrays[name] = grown
+        self.n_records = size
+
     def record(self, slot: int, state: AgentState, controls: Controls) -> None:
+        if slot >= self.n_records and self.growable:
+            self._grow(slot)
+        self._written = max(self._written, slot + 1)
         self._time[slot] = state.time
         d = state.dim
         self._dim = d
@@ -79,13 +99,14 @@ class MemoryRecorder:
     def finish(self, attrs: Mapping[str, Any]) -> xr.Dataset:
         if self._dim is None:
             raise RuntimeError("nothing was recorded")
+        used = self._written if self.growable else self.n_records
         data_vars = {
-            name: xr.Variable(self._dims[name], arr, dict(self._attrs[name]))
+            name: xr.Variable(self._dims[name], arr[:used], dict(self._attrs[name]))
             for name, arr in self._arrays.items()
         }
         n = self._arrays["position"].shape[1]
         coords = {
-            "time": ("time", self._time, {"units": "s"}),
+            "time": ("time", self._time[:used], {"units": "s"}),
             "agent": ("agent", np.arange(n)),
             "axis": ("axis", list(AXES[: self._dim])),
         }
