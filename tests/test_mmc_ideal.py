@@ -160,6 +160,38 @@ def test_cumulative_average_is_the_running_mean():
     np.testing.assert_allclose(cumulative_average(values).values, [1.0, 1.5, 2.0, 0.0])
 
 
+def test_cumulative_average_skips_missing_samples():
+    values = xr.DataArray(np.array([np.nan, 2.0, np.nan, 4.0, -9.0]), dims=("time",), name="x")
+    np.testing.assert_allclose(cumulative_average(values).values,
+                               [np.nan, 2.0, 2.0, 3.0, -1.0])
+
+
+def test_held_poses_of_a_robot_log_are_left_out_of_the_comparison():
+    """A motion-capture dropout: the loop holds the last pose, which is not a measurement."""
+    s = pair()
+    ds = simulate(make_mmc(MMCParams(mu=1.0)), s, dt=0.04, steps=500)
+    ideal = reconstruct(s, 1.0, ds["time"].values)
+    held = ds.copy(deep=True)
+    valid = np.ones((ds.sizes["time"], 2), dtype=bool)
+    gap = slice(200, 215)  # agent 0 unseen for 0.6 s
+    valid[gap, 0] = False
+    held["position"].values[gap, 0] = ds["position"].values[199, 0]
+    held = held.drop_vars("energy").assign(pose_valid=(("time", "agent"), valid))
+    err = position_error(held, ideal).values
+    assert np.isnan(err[gap, 0]).all() and np.isfinite(err[gap, 1]).all()
+    np.testing.assert_allclose(err[valid], position_error(ds, ideal).values[valid])
+    pct = energy_percent_error(held, ideal).values
+    assert np.isnan(pct[gap]).all() and np.isfinite(np.delete(pct, np.r_[gap])).all()
+    summary = comparison_summary(held, ideal)
+    clean = comparison_summary(ds, ideal)
+    assert summary["max_error_agent_0"] <= clean["max_error_agent_0"]
+    assert summary["measured_ticks"] == pytest.approx(1 - 15 / ds.sizes["time"])
+    assert clean["measured_ticks"] == 1.0
+    # unmasked, the held pose would be a ~0.12 m spike in the error (0.2 m/s for 0.6 s)
+    assert np.linalg.norm(held["position"].values[214, 0] - ideal["position"].values[214, 0]
+                          ) > 0.1 > summary["max_error_agent_0"]
+
+
 def test_dissipative_run_keeps_the_cumulative_energy_error_near_zero():
     s = pair()
     params = resolve_energy_target(MMCParams(mu=1.0, k_d=1000.0), s)

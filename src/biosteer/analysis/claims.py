@@ -59,7 +59,7 @@ class Claim:
 
 def _quarters(values: np.ndarray) -> tuple[float, float]:
     q = max(1, len(values) // 4)
-    return float(np.mean(values[:q])), float(np.mean(values[-q:]))
+    return float(np.nanmean(values[:q])), float(np.nanmean(values[-q:]))
 
 
 def settling_time(ds: xr.Dataset, level: float = THETA_ZERO) -> float:
@@ -92,7 +92,7 @@ def mmc_claims(pure: tuple[xr.Dataset, xr.Dataset],
 
     out = []
     run, ideal = pure
-    err = position_error(run, ideal).values.max(axis=1)
+    err = np.nanmax(position_error(run, ideal).values, axis=1)
     e0, e1 = _quarters(err)
     out.append(Claim(
         "mmc-pure-error-grows", "Fig. mmc_traj (e)",
@@ -109,12 +109,13 @@ def mmc_claims(pure: tuple[xr.Dataset, xr.Dataset],
         f"{p0:.2f} % -> {p1:.2f} % (x{p1 / max(p0, 1e-12):.2f})",
         p1 > GROWTH * p0))
     run, ideal = dissipative
-    err = position_error(run, ideal).values.max(axis=1)
+    err = np.nanmax(position_error(run, ideal).values, axis=1)
     out.append(Claim(
         "mmc-dissipative-error-bounded", "Fig. mmc_dis (e)",
         "dissipative MMC: the error stays bounded (~250 mm), within the robot size (~400 mm)",
         f"max error over the run < {1000 * ROBOT_SIZE:.0f} mm",
-        f"max {1000 * err.max():.0f} mm (paper ~250 mm)", bool(err.max() < ROBOT_SIZE)))
+        f"max {1000 * np.nanmax(err):.0f} mm (paper ~250 mm)",
+        bool(np.nanmax(err) < ROBOT_SIZE)))
     cum = cumulative_average(energy_percent_error(run, ideal)).values
     out.append(Claim(
         "mmc-dissipative-E-average", "Fig. mmc_dis (f)",

@@ -8,6 +8,11 @@
   a fraction of the annulus the orbit fills.
 
 All functions take and return xarray objects with a ``time`` dimension and are pure.
+
+Runs recorded by the control loop (test-bed, robot logs) carry ``pose_valid`` (time, agent):
+False where no fresh motion-capture pose arrived and the loop held the last one. Those ticks
+are not measurements: the error of that agent and the E error of that tick are NaN, left out of
+the running mean and the summary (a held pose would show as a spike).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ __all__ = [
     "cumulative_average",
     "curvature_comparison",
     "energy_percent_error",
+    "fresh_poses",
     "position_error",
     "run_energy",
 ]
@@ -42,12 +48,23 @@ def _check_aligned(run: xr.Dataset, ideal: xr.Dataset) -> None:
         raise ValueError("agent: MMC compares exactly two agents")
 
 
+def fresh_poses(run: xr.Dataset) -> NDArray[np.bool_]:
+    """(time, agent) bool: True where the run's pose is a measurement (``pose_valid``; all True
+    for simulations, which have no such variable)."""
+    shape = run["position"].shape[:2]
+    if "pose_valid" not in run:
+        return np.ones(shape, dtype=bool)
+    return np.asarray(run["pose_valid"].values, dtype=bool).reshape(shape)
+
+
 def position_error(run: xr.Dataset, ideal: xr.Dataset) -> xr.DataArray:
-    """``e_i^k = |r_i,run^k - r_i,ideal^k|``, (time, agent) m."""
+    """``e_i^k = |r_i,run^k - r_i,ideal^k|``, (time, agent) m; NaN where the pose was held."""
     _check_aligned(run, ideal)
     diff = run["position"].values - ideal["position"].values
+    err = np.linalg.norm(diff, axis=-1)
+    err[~fresh_poses(run)] = np.nan
     return xr.DataArray(
-        np.linalg.norm(diff, axis=-1), dims=("time", "agent"),
+        err, dims=("time", "agent"),
         coords={"time": run["time"].values, "agent": run["agent"].values},
         name="position_error", attrs={"units": "m", "long_name": "e_i = |r_i,run - r_i,ideal|"},
     )
@@ -68,7 +85,8 @@ def run_energy(run: xr.Dataset, mu: float) -> xr.DataArray:
 
 
 def energy_percent_error(run: xr.Dataset, ideal: xr.Dataset) -> xr.DataArray:
-    """Signed percentage error of E, ``100 (E_run - E_ideal) / E_ideal``, (time,) %.
+    """Signed percentage error of E, ``100 (E_run - E_ideal) / E_ideal``, (time,) %; NaN at
+    ticks where either pose was held.
 
     Raises ``ValueError`` where ``E_ideal = 0`` (``gamma = +-delta`` or ``delta = 0``: the
     edge of the domain, where a relative error is undefined).
@@ -79,18 +97,23 @@ def energy_percent_error(run: xr.Dataset, ideal: xr.Dataset) -> xr.DataArray:
         raise ValueError("energy: the ideal E is 0 (gamma = +-delta or delta = 0); a "
                          "percentage error is undefined there")
     e_run = run_energy(run, float(ideal.attrs["mu"])).values
-    return xr.DataArray(100.0 * (e_run - e_ideal) / e_ideal, dims=("time",),
+    pct = 100.0 * (e_run - e_ideal) / e_ideal
+    pct[~fresh_poses(run).all(axis=1)] = np.nan
+    return xr.DataArray(pct, dims=("time",),
                         coords={"time": run["time"].values}, name="energy_percent_error",
                         attrs={"units": "%", "long_name": "100 (E - E_ideal) / E_ideal"})
 
 
 def cumulative_average(values: xr.DataArray) -> xr.DataArray:
-    """Running mean along ``time``: ``c_k = (1 / (k + 1)) sum_{j <= k} v_j``."""
+    """Running mean along ``time``: ``c_k = (1 / (k + 1)) sum_{j <= k} v_j``, over the
+    samples that are not NaN (NaN until the first one)."""
     axis = values.get_axis_num("time")
-    count = np.arange(1, values.sizes["time"] + 1, dtype=np.float64)
-    shape = [1] * values.ndim
-    shape[axis] = -1
-    out = np.cumsum(values.values, axis=axis) / count.reshape(shape)
+    data = np.asarray(values.values, dtype=np.float64)
+    known = ~np.isnan(data)
+    count = np.cumsum(known, axis=axis)
+    total = np.cumsum(np.where(known, data, 0.0), axis=axis)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(count > 0, total / np.maximum(count, 1), np.nan)
     return values.copy(data=out).rename(f"{values.name or 'value'}_cumulative_average")
 
 
@@ -107,14 +130,16 @@ def curvature_comparison(run: xr.Dataset, ideal: xr.Dataset) -> xr.Dataset:
 
 
 def comparison_summary(run: xr.Dataset, ideal: xr.Dataset) -> dict[str, float]:
-    """The CLI's table: max error per agent (m), mean |% error of E|, final running mean (%)."""
+    """The CLI's table: max error per agent (m), mean |% error of E|, final running mean (%),
+    and the share of ticks with both poses fresh (the ones measured)."""
     err = position_error(run, ideal).values
     pct = energy_percent_error(run, ideal)
     return {
-        "max_error_agent_0": float(err[:, 0].max()),
-        "max_error_agent_1": float(err[:, 1].max()),
-        "mean_abs_energy_percent_error": float(np.abs(pct.values).mean()),
+        "max_error_agent_0": float(np.nanmax(err[:, 0])),
+        "max_error_agent_1": float(np.nanmax(err[:, 1])),
+        "mean_abs_energy_percent_error": float(np.nanmean(np.abs(pct.values))),
         "final_cumulative_energy_percent_error": float(cumulative_average(pct).values[-1]),
+        "measured_ticks": float(np.mean(~np.isnan(pct.values))),
     }
 
 

@@ -73,6 +73,9 @@ def mmc_ideal_cmd(result: Path, out: Path | None, mu: str | None, cell_size: str
     table.add_row("mean |error of E| (%)", f"{summary['mean_abs_energy_percent_error']:.4f}")
     table.add_row("final cumulative average error of E (%)",
                   f"{summary['final_cumulative_energy_percent_error']:.4f}")
+    if summary["measured_ticks"] < 1.0:
+        table.add_row("ticks with both poses fresh (%)",
+                      f"{100 * summary['measured_ticks']:.1f}")
     console.print(table)
     for item in written:
         click.echo(str(item))
