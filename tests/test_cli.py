@@ -97,3 +97,13 @@ def test_the_large_engine_from_the_cli_matches_the_exact_one(tmp_path):
     np.testing.assert_allclose(large["position"].values, exact["position"].values, atol=1e-11)
     res = runner.invoke(main, [*args, "--store", str(store)])
     assert res.exit_code == 2 and "--engine large" in res.output
+    assert "group" in large and "n_groups" in large
+    # --no-groups: the same run without the per-record group labelling
+    res = runner.invoke(main, [*args, "--out", str(tmp_path / "c"), "--engine", "large",
+                               "--no-groups"])
+    assert res.exit_code == 0, res.output
+    bare = load_result(tmp_path / "c" / "result.nc")
+    assert "group" not in bare and "n_groups" not in bare
+    np.testing.assert_allclose(bare["position"].values, exact["position"].values, atol=1e-11)
+    res = runner.invoke(main, [*args, "--no-groups"])
+    assert res.exit_code == 2 and "--engine large" in res.output

@@ -33,9 +33,12 @@ from biosteer.cli.common import console, progress_bar, stdout, summary_table, us
 @click.option("--decimate", type=click.IntRange(min=1), default=1, show_default=True,
               help="With --store: keep every N-th agent's trajectory (Theta and polarization "
                    "stay per step for the whole flock).")
+@click.option("--no-groups", is_flag=True,
+              help="With --engine large: skip labelling communication groups at each recorded "
+                   "step (for 1e6 agents ~1.5 s per record); no group / n_groups then.")
 def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figures: bool,
             view: bool, rrd: Path | None, backend: str | None, engine: str,
-            store: Path | None, decimate: int) -> None:
+            store: Path | None, decimate: int, no_groups: bool) -> None:
     """Run SCENARIO (a built-in name, see `biosteer scenarios`, or a TOML file).
 
     Writes OUT/result.nc (NetCDF, labelled arrays), OUT/scenario.toml and paper-style figures
@@ -60,6 +63,8 @@ def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figu
             backend = scenario_testbed(sc).backend
     if engine == "large" and backend not in (None, "ideal"):
         raise click.UsageError("--engine large simulates ideal agents; drop --backend")
+    if no_groups and engine != "large":
+        raise click.UsageError("--no-groups applies to --engine large only")
     if backend is not None and backend != "ideal":
         from biosteer.testbed.run import check_runnable, run_on_testbed, scenario_testbed
 
@@ -75,7 +80,8 @@ def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figu
             if store is None and decimate != 1:
                 raise ValueError("--decimate: agent decimation needs --store PATH.zarr")
             with progress_bar(f"{sc.name}: {sc.n_agents} agents (large)", steps) as update:
-                ds = run_large_scenario(sc, store=store, decimate=decimate, progress=update)
+                ds = run_large_scenario(sc, store=store, decimate=decimate, progress=update,
+                                        groups=not no_groups)
     else:
         if store is not None:
             raise click.UsageError("--store streams the large engine: add --engine large")
