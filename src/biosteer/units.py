@@ -27,6 +27,7 @@ __all__ = [
     "INVERSE_LENGTH",
     "LENGTH",
     "MMC_ENERGY",
+    "ROTATIONAL_DIFFUSION",
     "SPEED",
     "TIME",
     "TURN_RATE",
@@ -65,6 +66,8 @@ FREQUENCY = Dimension(0, -1, "frequency")
 TURN_RATE = Dimension(0, -1, "turning rate")
 ANGLE = Dimension(0, 0, "angle")
 INVERSE_LENGTH = Dimension(-1, 0, "inverse length")
+# radians are dimensionless, so rad^2/s is 1/s ("0.05 rad^2/s", "3 deg^2/s")
+ROTATIONAL_DIFFUSION = Dimension(0, -1, "rotational diffusion")
 # k_d of the dissipative MMC law: E has units m^4 s^-2, so k_d * lambda * gamma * E is 1/s
 # only if k_d is m^-6 s^3 (the paper's mm^-6 s^3).
 DISSIPATION_GAIN = Dimension(-6, 3, "dissipation gain")

@@ -205,6 +205,9 @@ def run_large_scenario(
         raise ValueError(f"law: the large engine runs the TVA law only, got {sc.law!r}")
     if store is None and decimate != 1:
         raise ValueError("decimate: agent decimation needs a store")
+    if sc.noise.rotational_diffusion > 0:
+        raise ValueError("noise.rotational_diffusion: the large engine runs the noise-free "
+                         "law; use --engine exact for turning noise")
     initial = build_initial(sc)
     meta = {"scenario": sc.to_toml(), "scenario_name": sc.name, "law": sc.law}
     meta.update(attrs or {})

@@ -12,6 +12,7 @@ from biosteer.laws.base import Law
 from biosteer.scenarios.initial import orient, place
 from biosteer.scenarios.spec import Scenario
 from biosteer.simulate.engine import ProgressFn, n_steps_for, simulate
+from biosteer.simulate.noise import with_turning_noise
 from biosteer.simulate.record import Recorder
 from biosteer.simulate.speed import ConstantSpeed, SinusoidSpeed, SpeedFn, TableSpeed
 
@@ -49,15 +50,17 @@ def build_initial(sc: Scenario) -> AgentState:
 
 
 def build_law(sc: Scenario, initial: AgentState | None = None) -> Law:
-    """The law of ``sc``. Laws whose parameters depend on the initial state (MMC's E_d)
-    resolve them here through an optional ``resolve(params, initial)`` hook of the law's
-    module, so the law itself stays a pure function of the state."""
+    """The law of ``sc``, with its ``[noise]`` if any. Laws whose parameters depend on the
+    initial state (MMC's E_d) resolve them here through an optional ``resolve(params,
+    initial)`` hook of the law's module, so the law itself stays a pure function of the
+    state."""
     spec = sc.law_spec
     params = sc.law_params
     resolve = getattr(spec, "resolve", None)
     if resolve is not None:
         params = resolve(params, initial if initial is not None else build_initial(sc))
-    return spec.factory(params)
+    return with_turning_noise(spec.factory(params), sc.noise.rotational_diffusion, sc.dt,
+                              sc.seed)
 
 
 def run_scenario(

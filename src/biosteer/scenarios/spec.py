@@ -21,6 +21,9 @@ initial placement) and the time grid. Example::
     [initial]
     placement = "box"
     size = "1.5 m"
+
+    [noise]                       # optional: turning-rate noise, see biosteer.simulate.noise
+    rotational_diffusion = "0.01 rad^2/s"
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ import tomli_w
 from biosteer.config.errors import ConfigError
 from biosteer.config.loader import apply_overrides, load_dataclass, to_table
 from biosteer.laws.registry import LawSpec, get_law
-from biosteer.units import ANGLE, LENGTH, SPEED, TIME
+from biosteer.units import ANGLE, LENGTH, ROTATIONAL_DIFFUSION, SPEED, TIME
 
 PLACEMENTS = ("box", "disc", "ball", "clusters", "explicit")
 HEADINGS = ("random", "aligned", "explicit", "outward")
@@ -107,6 +110,21 @@ class InitialSpec:
 
 
 @dataclass(frozen=True)
+class NoiseSpec:
+    """``[noise]``: white noise on every agent's turning rate, independent per agent, step and
+    component and held over each step (``biosteer.simulate.noise``), of rotational diffusion
+    ``rotational_diffusion`` = D_r (rad^2/s: a free planar agent's heading spreads with
+    variance 2 D_r t). 0, the default, is the noise-free law."""
+
+    rotational_diffusion: float = field(default=0.0, metadata={"unit": ROTATIONAL_DIFFUSION})
+
+    def __post_init__(self) -> None:
+        if not self.rotational_diffusion >= 0:
+            raise ValueError(f"rotational_diffusion: must be >= 0 rad^2/s, got "
+                             f"{self.rotational_diffusion!r}")
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario. Quantities are SI; ``law_table`` keeps the law's own table."""
 
@@ -123,6 +141,7 @@ class Scenario:
     speed: SpeedSpec = field(default_factory=SpeedSpec)
     initial: InitialSpec = field(default_factory=InitialSpec)
     testbed: Mapping[str, Any] | None = None
+    noise: NoiseSpec = field(default_factory=NoiseSpec)
 
     @property
     def law_spec(self) -> LawSpec:
@@ -143,6 +162,8 @@ class Scenario:
             "speed": to_table(self.speed),
             "initial": to_table(self.initial),
         }
+        if self.noise != NoiseSpec():
+            table["noise"] = to_table(self.noise)
         if self.testbed is not None:
             table["testbed"] = dict(self.testbed)
         return _drop_inapplicable(table)
@@ -153,7 +174,7 @@ class Scenario:
 
 
 _TOP_KEYS = ("name", "description", "dimension", "n_agents", "duration", "dt", "record_every",
-             "seed", "law", "speed", "initial", "testbed")
+             "seed", "law", "speed", "initial", "noise", "testbed")
 
 
 def load_law(table: Mapping[str, Any] | None, path: str = "law") -> tuple[LawSpec, Any]:
@@ -222,6 +243,7 @@ def scenario_from_table(table: Mapping[str, Any],
         raise ConfigError("testbed: expected a table")
     speed = load_dataclass(SpeedSpec, table.get("speed"), "speed")
     initial = load_dataclass(InitialSpec, table.get("initial"), "initial")
+    noise = load_dataclass(NoiseSpec, table.get("noise"), "noise")
     per_agent = [("speed.value", speed.value), ("initial.positions", initial.positions),
                  ("initial.headings", initial.headings), ("initial.tangents", initial.tangents)]
     for where, value in per_agent:
@@ -255,6 +277,7 @@ def scenario_from_table(table: Mapping[str, Any],
         speed=speed,
         initial=initial,
         testbed=dict(testbed) if testbed is not None else None,
+        noise=noise,
     )
 
 

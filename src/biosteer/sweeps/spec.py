@@ -43,7 +43,7 @@ import numpy as np
 from biosteer.config.errors import ConfigError
 from biosteer.config.loader import load_dataclass
 from biosteer.laws.registry import get_law
-from biosteer.scenarios.spec import InitialSpec, Scenario, SpeedSpec, read_table
+from biosteer.scenarios.spec import InitialSpec, NoiseSpec, Scenario, SpeedSpec, read_table
 from biosteer.scenarios.spec import scenario_from_table as _scenario_from_table
 from biosteer.sweeps.metrics import METRICS, MetricSettings
 from biosteer.sweeps.sampling import Parameter, grid_parameter, random_parameter
@@ -141,7 +141,8 @@ def resolve_key(key: str, law_cls: type, where: str) -> Dimension | None:
     parts = key.split(".")
     if len(parts) == 1 and parts[0] in _SCALARS:
         return _SCALARS[parts[0]]
-    tables: dict[str, type] = {"law": law_cls, "speed": SpeedSpec, "initial": InitialSpec}
+    tables: dict[str, type] = {"law": law_cls, "speed": SpeedSpec, "initial": InitialSpec,
+                               "noise": NoiseSpec}
     if len(parts) == 2 and parts[0] in tables:
         fields = {f.name: f for f in dataclasses.fields(tables[parts[0]])}
         if parts[1] in fields:
@@ -150,7 +151,8 @@ def resolve_key(key: str, law_cls: type, where: str) -> Dimension | None:
         allowed = ", ".join(sorted(fields))
         raise ConfigError(f"{where}: unknown key {parts[1]!r} in [{parts[0]}]; "
                           f"allowed: {allowed}")
-    allowed = ", ".join([*_SCALARS, "law.<param>", "speed.<field>", "initial.<field>"])
+    allowed = ", ".join([*_SCALARS, "law.<param>", "speed.<field>", "initial.<field>",
+                         "noise.rotational_diffusion"])
     raise ConfigError(f"{where}: not a scenario parameter; allowed: {allowed}")
 
 

@@ -55,6 +55,9 @@ def check_runnable(sc: Scenario) -> None:
     if sc.dimension != 2:
         raise ConfigError(f"dimension: the robot test-bed is planar; {sc.name!r} is "
                           f"{sc.dimension}D")
+    if sc.noise.rotational_diffusion > 0:
+        raise ConfigError("noise.rotational_diffusion: applies to the ideal simulation; the "
+                          "test-bed has its own noise ([testbed] mocap and wheel settings)")
 
 
 def start_poses(sc: Scenario, cfg: TestbedConfig) -> tuple[FloatArray, FloatArray]:
