@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import os
 import signal
 import sys
 import threading
@@ -19,6 +21,28 @@ _VIEW = click.option("--view", is_flag=True,
                      help="Serve the live Rerun web viewer on 127.0.0.1 and print its URL.")
 _RRD = click.option("--rrd", type=click.Path(dir_okay=False, path_type=Path), default=None,
                     help="Also record the viewer stream to this .rrd file.")
+
+
+def _writable(option: str, path: Path | None) -> None:
+    """Refuse, before any robot moves, an output file that could not be written at the end."""
+    if path is None:
+        return
+    folder = path.expanduser().resolve().parent
+    if not folder.is_dir():
+        raise ValueError(f"{option}: no folder {str(folder)!r} to write {path.name!r} into")
+    if not os.access(folder, os.W_OK):
+        raise ValueError(f"{option}: cannot write into {str(folder)!r}")
+
+
+def _duration(value: str | None, option: str = "--duration") -> float | None:
+    from biosteer.units import TIME, to_si
+
+    if value is None:
+        return None
+    seconds = to_si(value, TIME, option)
+    if not seconds >= 0:
+        raise ValueError(f"{option}: must be >= 0 s (0 = until stopped), got {value}")
+    return seconds
 
 
 def _viewer(names: Any, view: bool, rrd: Path | None) -> Any:
@@ -41,7 +65,7 @@ def _viewer(names: Any, view: bool, rrd: Path | None) -> Any:
 @click.option("--wait", "wait_s", default="30 s", show_default=True, metavar="TIME",
               help="How long to wait for every robot's first pose.")
 @click.option("--log", "log_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="MCAP log of every tick (default: [log] path of the lab file).")
+              help="MCAP log of every tick (default: [log] path of the lab file; \"\" for none).")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Also save the run as a NetCDF results file.")
 @_VIEW
@@ -62,20 +86,23 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: str | None, wait
 
     with user_errors():
         spec = load_lab(lab, overrides)
-        run_for = None if duration is None else to_si(duration, TIME, "--duration")
+        run_for = _duration(duration)
         wait = to_si(wait_s, TIME, "--wait")
-        if run_for is not None and not run_for >= 0:
-            raise ValueError(f"--duration: must be >= 0 s (0 = until stopped), got {duration}")
         if not wait > 0:
             raise ValueError(f"--wait: must be > 0 s, got {wait_s}")
+        _writable("--out", out)
+        chosen = spec.log.path if log_path is None else str(log_path)
+        mcap = Path(chosen) if chosen not in ("", ".") else None  # --log "": no log
+        _writable("--log", mcap)
     until_stopped = (spec.duration if run_for is None else run_for) == 0
     viewer = _viewer(spec.names, view, rrd)
     click.echo(f"deploy: waiting up to {wait:g} s for the first pose of {len(spec.names)} "
                f"robots ({', '.join(spec.names)}) on DDS domain {spec.dds.domain_id}"
                + ("; then running until Ctrl-C" if until_stopped else ""), err=True)
     try:
-        ds = deploy(spec, duration=run_for, log_path=log_path, viewer=viewer,
-                    start_timeout=wait)
+        with user_errors():
+            ds = deploy(spec, duration=run_for, log_path=mcap or "", viewer=viewer,
+                        start_timeout=wait)
         if ds.attrs.get("stopped_by"):
             click.echo(f"deploy: {ds.attrs['stopped_by']} after "
                        f"{float(ds['time'].values[-1]):.2f} s; every robot stopped", err=True)
@@ -84,6 +111,8 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: str | None, wait
             from biosteer.io.netcdf import save_result
 
             click.echo(str(save_result(ds, out)))
+        if mcap is not None:
+            click.echo(f"log: {mcap}")
         if view:
             _serve_until_interrupted()
     except LostPoses as err:
@@ -133,11 +162,12 @@ def _serve_until_interrupted() -> None:
 @click.command("testbed")
 @click.argument("lab", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @_SET
-@click.option("--duration", type=float, default=None,
-              help="Seconds to run (default: until SIGINT / SIGTERM).")
+@click.option("--duration", default=None, metavar="TIME",
+              help="How long to run, e.g. 60, '60 s', '2 min' (default or 0: until SIGINT / "
+                   "SIGTERM).")
 @_VIEW
 @_RRD
-def testbed_cmd(lab: Path, overrides: tuple[str, ...], duration: float | None, view: bool,
+def testbed_cmd(lab: Path, overrides: tuple[str, ...], duration: str | None, view: bool,
                 rrd: Path | None) -> None:
     """The virtual test-bed of LAB as a ROS 2 node: poses, sonar, obeys cmd_vel."""
     from biosteer.runtime import dds
@@ -146,6 +176,7 @@ def testbed_cmd(lab: Path, overrides: tuple[str, ...], duration: float | None, v
 
     with user_errors():
         spec = load_lab(lab, overrides)
+        run_for = _duration(duration) or math.inf
         dds.configure(spec.dds)
         node = TestbedNode(spec)
     stop = threading.Event()
@@ -166,7 +197,7 @@ def testbed_cmd(lab: Path, overrides: tuple[str, ...], duration: float | None, v
     click.echo(f"testbed: {len(spec.robots)} robots on DDS domain {spec.dds.domain_id}, "
                f"poses at {spec.testbed.pose_rate:g} Hz", err=True)
     try:
-        node.run(duration if duration is not None else float("inf"), stop, on_step)
+        node.run(run_for, stop, on_step)
     finally:
         if viewer is not None:
             viewer.close()

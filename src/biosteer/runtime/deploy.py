@@ -21,6 +21,7 @@ import xarray as xr
 
 from biosteer.robots.protocol import RobotBackend
 from biosteer.runtime.lab import Lab
+from biosteer.simulate.engine import n_steps_for
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,7 @@ def deploy(
     duration : s, overrides ``lab.duration``; 0 or ``math.inf``: run until SIGINT / SIGTERM
         (the first signal ends the run after its tick and the run's Dataset is returned, its
         ``stopped_by`` attribute naming the signal; a second one raises ``Shutdown``).
-    log_path : MCAP file; default ``lab.log.path`` ("" = no log).
+    log_path : MCAP file; None: ``lab.log.path``; "": no log.
     backend : the robots; default ``Ros2Backend.from_lab(lab)`` (DDS configured from
         ``lab.dds``).
     viewer : optional ``RerunViewer`` that each tick is streamed to.
@@ -108,15 +109,14 @@ def deploy(
     if not run_for >= 0:
         raise ValueError(f"duration: must be >= 0 s (0 = until stopped), got {run_for}")
     stop = StopRequest() if run_for in (0.0, math.inf) else None
-    if backend is None:
-        from biosteer.runtime import dds
-        from biosteer.runtime.ros2_backend import Ros2Backend
-
-        dds.configure(lab.dds)
-        backend = Ros2Backend.from_lab(lab)
-    estop = getattr(backend, "estop_engaged", None)
-    safe = SafeBackend(backend, lab.period, lab.limits, lab.arena, estop=estop)
-    path = Path(log_path) if log_path else (Path(lab.log.path) if lab.log.path else None)
+    if stop is None:
+        # refused before connecting to anything: an uneven or too short duration
+        if run_for < lab.period:
+            raise ValueError(f"duration: {run_for:g} s is shorter than one control period "
+                             f"({lab.period:g} s); 0 runs until stopped")
+        n_steps_for(run_for, lab.period)
+    chosen = lab.log.path if log_path is None else str(log_path)
+    path = Path(chosen) if chosen not in ("", ".") else None
     logger = None
     if path is not None:
         from biosteer.runtime.mcap_log import McapLogger
@@ -124,6 +124,19 @@ def deploy(
         logger = McapLogger(path, lab.names, lab.log.flush_interval,
                             metadata={"lab": lab.text, "rate_hz": str(lab.rate),
                                       "law": lab.law_name})
+    try:
+        if backend is None:
+            from biosteer.runtime import dds
+            from biosteer.runtime.ros2_backend import Ros2Backend
+
+            dds.configure(lab.dds)
+            backend = Ros2Backend.from_lab(lab, wait=start_timeout)
+    except BaseException:
+        if logger is not None:
+            logger.close()
+        raise
+    estop = getattr(backend, "estop_engaged", None)
+    safe = SafeBackend(backend, lab.period, lab.limits, lab.arena, estop=estop)
     sent_v: list[np.ndarray] = []
     sent_w: list[np.ndarray] = []
     state = {"t0": math.nan, "last_fresh": math.nan}

@@ -321,6 +321,9 @@ def lab_from_table(table: Mapping[str, Any], text: str = "") -> Lab:
     spec, params = load_law(table.get("law"))
     if 2 not in spec.dimensions:
         raise ConfigError(f"law.name: {spec.name!r} has no planar form")
+    if spec.n_agents is not None and len(robots) != spec.n_agents:
+        raise ConfigError(f"robots: law {spec.name!r} couples exactly {spec.n_agents} robots, "
+                          f"got {len(robots)} ({', '.join(names)})")
     k_max = getattr(params, "k_max", None)
     if k_max is not None and k_max > len(robots) - 1:
         raise ConfigError(f"law.k: must be between 1 and n_robots - 1 = {len(robots) - 1}, "
@@ -334,7 +337,11 @@ def lab_from_table(table: Mapping[str, Any], text: str = "") -> Lab:
         raise ConfigError(f"rate: must be in (0, 1000] Hz, got {rate}")
     if duration < 0:
         raise ConfigError(f"duration: must be >= 0 s (0 = until stopped), got {duration}")
-    dds_table = dict(table.get("dds") or {})
+    raw_dds = table.get("dds") or {}
+    if not isinstance(raw_dds, Mapping):
+        raise ConfigError(f"dds: expected a table ([dds] domain_id = ..., interface = ...), "
+                          f"got {raw_dds!r}")
+    dds_table = dict(raw_dds)
     if "peers" in dds_table:
         dds_table["peers"] = tuple(dds_table["peers"])
     testbed = load_dataclass(TestbedSpec, table.get("testbed"), "testbed")
@@ -373,4 +380,11 @@ def load_lab(path: str | Path, overrides: Sequence[str] = ()) -> Lab:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{p}: not valid TOML: {err}") from None
-    return lab_from_table(apply_overrides(table, overrides), text)
+    table = apply_overrides(table, overrides)
+    if overrides:
+        # what runs is the file with the overrides: record that, not the file alone
+        import tomli_w
+
+        text = (f"# {p.name} with --set {' --set '.join(overrides)}\n"
+                + tomli_w.dumps(table))
+    return lab_from_table(table, text)

@@ -86,16 +86,19 @@ class MocapPoseSource:
         self._thread.start()
 
     @classmethod
-    def connect(cls, spec: Any, bodies: Sequence[str]) -> MocapPoseSource:
+    def connect(cls, spec: Any, bodies: Sequence[str], wait: float | None = None
+                ) -> MocapPoseSource:
         """Connect to the system a ``PoseSourceSpec`` names and wait for its first frame
-        holding every body (``10 * spec.timeout`` s at most)."""
+        holding every body: ``wait`` s for each of the two (``deploy --wait``; default
+        ``10 * spec.timeout``)."""
         import motioncapture
 
+        patience = 10 * spec.timeout if wait is None else wait
         system = _call_with_timeout(
             lambda: motioncapture.connect(spec.kind, {"hostname": spec.hostname}),
-            10 * spec.timeout, f"connecting to {spec.kind} at {spec.hostname!r}")
+            patience, f"connecting to {spec.kind} at {spec.hostname!r}")
         source = cls(system, bodies, spec.timeout)
-        source.wait_for_all(10 * spec.timeout)
+        source.wait_for_all(patience)
         return source
 
     def wait_for_all(self, timeout: float) -> None:

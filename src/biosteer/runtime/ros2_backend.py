@@ -115,12 +115,16 @@ class Ros2Backend:
         self._twist = Twist
 
     @classmethod
-    def from_lab(cls, lab: Lab, poses: PoseSource | None = None) -> Ros2Backend:
-        """The backend a LAB.toml describes (poses from DDS or from its motion-capture system)."""
+    def from_lab(cls, lab: Lab, poses: PoseSource | None = None,
+                 wait: float | None = None) -> Ros2Backend:
+        """The backend a LAB.toml describes (poses from DDS or from its motion-capture system;
+        ``wait`` s for the system to answer and show every body, see
+        ``MocapPoseSource.connect``)."""
         if poses is None and lab.pose_source.kind != "ros2":
             from biosteer.runtime.mocap import MocapPoseSource
 
-            poses = MocapPoseSource.connect(lab.pose_source, [r.body for r in lab.robots])
+            poses = MocapPoseSource.connect(lab.pose_source, [r.body for r in lab.robots],
+                                            wait=wait)
         elif poses is None:
             poses = DdsPoseSource(lab.dds, [r.pose for r in lab.robots],
                                   arrival_stamps=lab.pose_source.stamp == "arrival")

@@ -1,0 +1,90 @@
+"""``deploy`` refuses what would fail later before it connects, and records what it ran."""
+
+from __future__ import annotations
+
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from biosteer.cli import main
+from biosteer.config.errors import ConfigError
+from biosteer.runtime.deploy import deploy
+from biosteer.runtime.lab import load_lab
+from test_deploy_until_stopped import _kinematic, _signal_at
+from test_ros_procs import (  # noqa: F401 - domain_fixture is the `domain` fixture
+    BIOSTEER,
+    LAB,
+    dds_env,
+    domain_fixture,
+)
+
+MMC_LAB = LAB.with_name("mmc-loopback.toml")
+
+
+def test_the_recorded_lab_is_the_file_with_its_overrides(tmp_path: Path) -> None:
+    plain = load_lab(LAB)
+    assert plain.text == LAB.read_text()
+    lab = load_lab(LAB, ["duration=0", "law.k=1", "dds.domain_id=63"])
+    table = tomllib.loads(lab.text)
+    assert table["law"]["k"] == 1 and table["dds"]["domain_id"] == 63
+    assert lab.text.startswith("# loopback.toml with --set duration=0 --set law.k=1")
+    on_tick, _ = _signal_at(25)
+    ds = deploy(lab, backend=_kinematic(lab), log_path=tmp_path / "run.mcap", on_tick=on_tick)
+    assert tomllib.loads(ds.attrs["lab"])["law"]["k"] == 1
+    assert int(ds["k_used"].values[-1]) == 1
+    from biosteer.runtime.mcap_log import log_to_dataset
+
+    assert tomllib.loads(log_to_dataset(tmp_path / "run.mcap").attrs["lab"])["law"]["k"] == 1
+
+
+def test_lab_tables_that_are_not_tables_and_mmc_with_three_robots_are_refused() -> None:
+    with pytest.raises(ConfigError, match=r"^dds: expected a table"):
+        load_lab(LAB, ["dds=5"])
+    three = 'robots=[{name="p1"}, {name="p2"}, {name="p3"}]'
+    with pytest.raises(ConfigError, match=r"^robots: law 'mmc' couples exactly 2 robots, got 3"):
+        load_lab(MMC_LAB, [three])
+
+
+@pytest.mark.parametrize("duration, match", [
+    (1.02, "not a whole multiple"), (0.01, "shorter than one control period")])
+def test_a_bad_duration_is_refused_before_connecting(duration: float, match: str) -> None:
+    start = time.monotonic()
+    with pytest.raises(ValueError, match=match):
+        deploy(load_lab(LAB), duration=duration)  # no backend given: it would connect to DDS
+    assert time.monotonic() - start < 1.0
+
+
+def test_unwritable_outputs_are_refused_before_any_robot_moves(tmp_path: Path) -> None:
+    runner = CliRunner()
+    for option, where in (("--out", "/nonexistent-biosteer/run.nc"),
+                          ("--log", str(tmp_path / "missing" / "run.mcap"))):
+        start = time.monotonic()
+        result = runner.invoke(main, ["deploy", str(LAB), "--duration", "2", option, where,
+                                      "--wait", "20 s"])
+        assert result.exit_code == 2, result.output
+        assert option in result.output and "Traceback" not in result.output
+        assert time.monotonic() - start < 5.0  # not after the 20 s wait for poses
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(60)
+def test_wait_bounds_the_wait_for_a_motion_capture_system(domain: int) -> None:
+    """Poses straight from a (here absent) VRPN server: --wait, not a fixed timeout."""
+    import subprocess
+
+    args = [BIOSTEER, "deploy", str(LAB), "--set", 'pose_source.kind="vrpn"',
+            "--set", 'pose_source.hostname="127.0.0.1"', "--set", f"dds.domain_id={domain}",
+            "--duration", "2", "--log", ""]
+    spent = {}
+    for wait in (1.0, 8.0):
+        start = time.monotonic()
+        done = subprocess.run([*args, "--wait", f"{wait} s"], capture_output=True, text=True,
+                              timeout=40, env=dds_env(domain), stdin=subprocess.DEVNULL)
+        spent[wait] = time.monotonic() - start
+        assert done.returncode != 0
+        assert "pose_source" in done.stderr and f"within {wait:g} s" in done.stderr, done.stderr
+    assert spent[1.0] < 6.0 and spent[8.0] > 8.0, spent
+
