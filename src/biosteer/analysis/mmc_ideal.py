@@ -32,11 +32,11 @@ from biosteer.geometry.frames import frames_from_headings, headings_from_frames
 from biosteer.geometry.state import AgentState
 from biosteer.laws.mmc import check_mmc_state, energy, shape_variables
 from biosteer.simulate.record import STANDARD_ATTRS
-from biosteer.units import INVERSE_LENGTH, to_si
+from biosteer.units import INVERSE_LENGTH, SPEED, to_si
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["ideal_for", "mu_of", "reconstruct", "state_at"]
+__all__ = ["ideal_for", "mu_of", "nominal_speed_of", "reconstruct", "state_at"]
 
 
 def _substep_grid(rel_times: FloatArray, max_step: float) -> tuple[FloatArray, NDArray[np.int64]]:
@@ -168,17 +168,46 @@ def state_at(run: xr.Dataset, index: int = 0) -> AgentState:
                       float(run["time"].values[index]))
 
 
+def _law_tables(run: xr.Dataset) -> tuple[dict[str, object], dict[str, object]]:
+    """The ``[law]`` and ``[controller]`` tables of a result: from its ``scenario`` attribute
+    (a simulation) or else its ``lab`` attribute (a robot log, ``log2nc`` / ``deploy --out``);
+    empty when neither is recorded."""
+    for key in ("scenario", "lab"):
+        text = run.attrs.get(key)
+        if text:
+            table = tomllib.loads(str(text))
+            law, controller = table.get("law", {}), table.get("controller", {})
+            return (law if isinstance(law, dict) else {},
+                    controller if isinstance(controller, dict) else {})
+    return {}, {}
+
+
 def mu_of(run: xr.Dataset) -> float:
-    """The MMC gain (1/m) of a result, from its ``scenario`` attribute (``[law] mu``)."""
-    text = run.attrs.get("scenario")
-    if not text:
-        raise ValueError(
-            "mu: this result carries no 'scenario' attribute; pass mu explicitly (1/m)"
-        )
-    law = tomllib.loads(str(text)).get("law", {})
+    """The MMC gain (1/m) of a result: ``[law] mu`` of its ``scenario`` attribute (a
+    simulation) or of its ``lab`` attribute (a robot log converted by ``biosteer log2nc``)."""
+    law, _ = _law_tables(run)
+    if not law:
+        raise ValueError("mu: the result records no law gain; pass mu explicitly "
+                         '(--mu, e.g. --mu "0.001 /mm")')
     if law.get("name") != "mmc":
-        raise ValueError(f"mu: the result's law is {law.get('name')!r}, not 'mmc'")
-    return to_si(law.get("mu", 1.0), INVERSE_LENGTH, "law.mu")
+        raise ValueError(f"mu: the result's law is {law.get('name')!r}, not 'mmc'; "
+                         'pass --mu, e.g. --mu "0.001 /mm"')
+    value = law.get("mu", 1.0)
+    if not isinstance(value, (int, float, str)):
+        raise ValueError(f"law.mu: expected a quantity like \"0.001 /mm\", got {value!r}")
+    return to_si(value, INVERSE_LENGTH, "law.mu")
+
+
+def nominal_speed_of(run: xr.Dataset) -> float | None:
+    """The commanded speed (m/s) of a robot run, ``[controller] speed`` of its ``lab``
+    attribute; ``None`` when the result records none."""
+    if run.attrs.get("scenario") or not run.attrs.get("lab"):
+        return None
+    _, controller = _law_tables(run)
+    value = controller.get("speed")
+    if not isinstance(value, (int, float, str)):
+        return None
+    return to_si(value, SPEED, "controller.speed")
 
 
 def ideal_for(
@@ -193,9 +222,10 @@ def ideal_for(
     Parameters
     ----------
     run : a result (simulation or experiment) with ``position, tangent, normal, speed``.
-    mu : float, 1/m; default: read from the result's ``scenario`` attribute.
-    speed : float or (2,) float, m/s, the nominal speeds of the ideal; default: the run's,
-        which must then be constant (a run with measured, fluctuating speeds needs this).
+    mu : float, 1/m; default: read from the result's ``scenario`` or ``lab`` attribute.
+    speed : float or (2,) float, m/s, the nominal speeds of the ideal; default: the run's
+        when constant, else the ``[controller] speed`` of a robot log's ``lab`` attribute
+        (a run with measured, fluctuating speeds and no lab needs this).
     max_step : float, s, sub-step of the reconstruction.
 
     Returns
@@ -203,9 +233,12 @@ def ideal_for(
     The ideal Dataset (see ``reconstruct``) at the run's recorded times.
     """
     initial = state_at(run, 0)
+    recorded = run["speed"].values
+    varies = not np.allclose(recorded, recorded[0], rtol=1e-12, atol=0.0)
+    if speed is None and varies:
+        speed = nominal_speed_of(run)  # a robot log: the lab's commanded speed
     if speed is None:
-        recorded = run["speed"].values
-        if not np.allclose(recorded, recorded[0], rtol=1e-12, atol=0.0):
+        if varies:
             raise ValueError(
                 "speed: varies during the run; the ideal MMC trajectory (delta conserved) "
                 "needs constant speeds: pass the nominal speeds (speed=..., --speed)"

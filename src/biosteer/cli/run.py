@@ -4,10 +4,26 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from biosteer.cli.common import console, progress_bar, stdout, summary_table, user_errors
+
+if TYPE_CHECKING:
+    from biosteer.scenarios.spec import Scenario
+
+
+def check_large(sc: Scenario) -> None:
+    """Refuse, before any progress bar, a scenario the large engine cannot run (the checks
+    of ``biosteer.io.zarr_store.run_large_scenario``, with its messages)."""
+    from biosteer.laws.tva import TVAParams
+
+    if not isinstance(sc.law_params, TVAParams):
+        raise ValueError(f"law: the large engine runs the TVA law only, got {sc.law!r}")
+    if sc.noise.rotational_diffusion > 0:
+        raise ValueError("noise.rotational_diffusion: the large engine runs the noise-free "
+                         "law; use --engine exact for turning noise")
 
 
 @click.command("run")
@@ -26,7 +42,8 @@ from biosteer.cli.common import console, progress_bar, stdout, summary_table, us
                    "Default: the scenario's [testbed] backend if it has one, else ideal.")
 @click.option("--engine", type=click.Choice(["exact", "large"]), default="exact",
               show_default=True,
-              help="large: the numba grid engine for big TVA flocks (same results to round-off).")
+              help="large: the numba grid engine for big TVA flocks (same results to round-off); "
+                   "always ideal agents, even for a scenario with a [testbed] table.")
 @click.option("--store", type=click.Path(path_type=Path), default=None,
               help="With --engine large: stream the history to this Zarr store instead of "
                    "OUT/result.nc.")
@@ -53,18 +70,27 @@ def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figu
     with user_errors():
         sc = load_scenario(scenario, overrides)
         steps = n_steps_for(sc.duration, sc.dt)
-    folder = out if out is not None else Path("results") / sc.name
-    folder.mkdir(parents=True, exist_ok=True)
-    start = time.perf_counter()
-    if backend is None and sc.testbed is not None:
+    if decimate != 1 and store is None:
+        raise click.UsageError("--decimate: agent decimation needs --store PATH.zarr "
+                               "(with --engine large)")
+    if no_groups and engine != "large":
+        raise click.UsageError("--no-groups applies to --engine large only")
+    if store is not None and engine != "large":
+        raise click.UsageError("--store streams the large engine: add --engine large")
+    if engine == "large":
+        if backend not in (None, "ideal"):
+            raise click.UsageError("--engine large simulates ideal agents; drop --backend")
+        backend = "ideal"  # the large engine is an ideal simulation, whatever [testbed] says
+        with user_errors():
+            check_large(sc)
+    elif backend is None and sc.testbed is not None:
         from biosteer.testbed.run import scenario_testbed
 
         with user_errors():
             backend = scenario_testbed(sc).backend
-    if engine == "large" and backend not in (None, "ideal"):
-        raise click.UsageError("--engine large simulates ideal agents; drop --backend")
-    if no_groups and engine != "large":
-        raise click.UsageError("--no-groups applies to --engine large only")
+    folder = out if out is not None else Path("results") / sc.name
+    folder.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
     if backend is not None and backend != "ideal":
         from biosteer.testbed.run import check_runnable, run_on_testbed, scenario_testbed
 
@@ -76,15 +102,11 @@ def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figu
     elif engine == "large":
         from biosteer.io.zarr_store import run_large_scenario
 
-        with user_errors():
-            if store is None and decimate != 1:
-                raise ValueError("--decimate: agent decimation needs --store PATH.zarr")
-            with progress_bar(f"{sc.name}: {sc.n_agents} agents (large)", steps) as update:
-                ds = run_large_scenario(sc, store=store, decimate=decimate, progress=update,
-                                        groups=not no_groups)
+        with user_errors(), progress_bar(f"{sc.name}: {sc.n_agents} agents (large)",
+                                         steps) as update:
+            ds = run_large_scenario(sc, store=store, decimate=decimate, progress=update,
+                                    groups=not no_groups)
     else:
-        if store is not None:
-            raise click.UsageError("--store streams the large engine: add --engine large")
         with progress_bar(f"{sc.name}: {sc.n_agents} agents", steps) as update:
             ds = run_scenario(sc, progress=update)
     elapsed = time.perf_counter() - start
@@ -123,15 +145,26 @@ def scenarios_cmd(show: str | None) -> None:
 
 
 @click.command("plot")
-@click.argument("result", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("result", type=click.Path(exists=True, path_type=Path))
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder for the figures (default: next to RESULT).")
 def plot_cmd(result: Path, out: Path | None) -> None:
-    """Redraw the figures of a saved RESULT (.nc)."""
+    """Redraw the figures of a saved RESULT: a result.nc file or a .zarr store written by
+    `biosteer run --engine large --store PATH.zarr`."""
     from biosteer.io.netcdf import load_result
     from biosteer.viz.trajectories import save_run_figures
 
     with user_errors():
-        ds = load_result(result)
+        if result.is_dir():
+            from biosteer.io.zarr_store import open_result_zarr
+
+            try:
+                ds = open_result_zarr(result)
+            except (OSError, ValueError, KeyError) as err:
+                raise ValueError(f"RESULT: {result} is a folder but not a result Zarr store "
+                                 f"(from run --engine large --store); expected a .nc file or "
+                                 f".zarr store ({err})") from None
+        else:
+            ds = load_result(result)
     for item in save_run_figures(ds, out if out is not None else result.parent):
         click.echo(str(item))

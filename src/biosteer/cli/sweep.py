@@ -6,10 +6,14 @@ import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from biosteer.cli.common import console, user_errors
+
+if TYPE_CHECKING:
+    from biosteer.sweeps.spec import Sweep
 
 INTERRUPTED = 130
 
@@ -38,6 +42,17 @@ def runs_bar(description: str, total: int) -> Iterator[Callable[[int, int], None
         yield update
 
 
+def base_name(sweep: Sweep) -> str:
+    """The ``base`` of a sweep file as written (else the name of its first scenario)."""
+    import tomllib
+
+    try:
+        base = tomllib.loads(sweep.text).get("base") if sweep.text else None
+    except tomllib.TOMLDecodeError:
+        base = None
+    return str(base) if isinstance(base, str) else sweep.scenarios[0].name
+
+
 @click.command("sweep")
 @click.argument("sweep_file", metavar="SWEEP.toml",
                 type=click.Path(exists=True, dir_okay=False, path_type=Path))
@@ -49,7 +64,8 @@ def runs_bar(description: str, total: int) -> Iterator[Callable[[int, int], None
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder (default: results/sweeps/<sweep name>).")
 @click.option("--dashboard", default=None, metavar="HOST:PORT",
-              help="Serve the local cluster's dashboard there, e.g. 127.0.0.1:8787.")
+              help="Serve the local cluster's dashboard there, e.g. 127.0.0.1:8787 (needs "
+                   "bokeh and --workers >= 1; its URL is printed on stderr).")
 @click.option("--no-figures", is_flag=True, help="Do not draw the sweep's figures.")
 def sweep_cmd(sweep_file: Path, scheduler: str | None, workers: int, out: Path | None,
               dashboard: str | None, no_figures: bool) -> None:
@@ -59,19 +75,27 @@ def sweep_cmd(sweep_file: Path, scheduler: str | None, workers: int, out: Path |
     finished run (exit code 130). When all runs are done, draws OUT/figures/*.png.
     """
     from biosteer.sweeps.figures import save_sweep_figures
-    from biosteer.sweeps.runner import run_sweep
+    from biosteer.sweeps.runner import check_dashboard, is_loopback, run_sweep
     from biosteer.sweeps.spec import load_sweep
     from biosteer.sweeps.store import open_results
 
     with user_errors():
+        host = check_dashboard(dashboard, scheduler, workers)
         sweep = load_sweep(sweep_file)
+    if host is not None and not is_loopback(host):
+        click.echo(f"warning: --dashboard {dashboard} is reachable from the network, not only "
+                   f"this machine; use 127.0.0.1:PORT to keep it local", err=True)
+    if sweep.scenarios and sweep.scenarios[0].testbed is not None:
+        click.echo(f"{sweep.name}: runs the ideal simulation of {base_name(sweep)}; its "
+                   f"[testbed] table (robots) is not used", err=True)
     folder = out if out is not None else Path("results") / "sweeps" / sweep.name
     where = scheduler or ("this process" if workers == 0 else f"{workers} local workers")
     console.print(f"{sweep.name}: {sweep.n_runs} runs over "
                   f"{', '.join(p.key for p in sweep.parameters)} on {where} -> {folder}")
     with user_errors(), runs_bar(sweep.name, sweep.n_runs) as update:
         report = run_sweep(sweep, folder, scheduler=scheduler, workers=workers,
-                           dashboard=dashboard, progress=update)
+                           dashboard=dashboard, progress=update,
+                           on_dashboard=lambda url: click.echo(f"dashboard: {url}", err=True))
     console.print(f"{report.done} of {report.total} runs done "
                   f"({report.written} now, {report.done_before} before)")
     for index, error in list(report.failed.items())[:5]:

@@ -174,6 +174,19 @@ def _records(path: str | Path) -> Iterator[Any]:
             return
 
 
+MCAP_MAGIC = b"\x89MCAP"
+
+
+def check_mcap(path: str | Path) -> None:
+    """Raise ``ValueError`` naming ``path`` unless it starts with the MCAP magic bytes."""
+    with Path(path).open("rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+    if head != MCAP_MAGIC:
+        raise ValueError(f"{path}: not an MCAP file (it does not start with the MCAP magic "
+                         "bytes), so no biosteer ticks to read; pass the .mcap log written by "
+                         "`biosteer deploy --log`")
+
+
 def read_ticks(path: str | Path) -> tuple[dict[str, str], list[Any]]:
     """The ``biosteer`` metadata and every decoded ``Tick`` of a log (complete or truncated)."""
     from mcap.records import Channel, Message, Metadata, Schema
@@ -203,8 +216,9 @@ def log_to_dataset(path: str | Path) -> xr.Dataset:
     ``sonar_triggered``,
     ``compute_time`` s, ``lateness`` s and, where the law computed them (TVA), ``contrast``,
     ``flock_contrast``, ``group``, ``n_groups``, ``k_used``; ``time`` is s since the first
-    logged tick.
+    logged tick. Raises ``ValueError`` naming ``path`` when it is not an MCAP file.
     """
+    check_mcap(path)
     meta, ticks = read_ticks(path)
     if not ticks:
         raise ValueError(f"{path}: no biosteer ticks in this MCAP file")

@@ -16,6 +16,8 @@ per task and small flocks run in tens of milliseconds.
 from __future__ import annotations
 
 import contextlib
+import importlib.util
+import ipaddress
 import logging
 import math
 import signal
@@ -198,6 +200,53 @@ class _Writer:
             self.report.failed[index] = f"{type(error).__name__}: {error}"
 
 
+DASHBOARD_EXAMPLE = "127.0.0.1:8787"
+
+
+def check_dashboard(dashboard: str | None, scheduler: str | None = None,
+                    workers: int = 2) -> str | None:
+    """Validate ``--dashboard HOST:PORT`` (port 1..65535; IPv6 as ``[::1]:8787``) for a local
+    cluster; returns its host (None without a dashboard). Raises ``ConfigError`` naming
+    ``--dashboard``."""
+    if dashboard is None:
+        return None
+    if scheduler is not None:
+        raise ConfigError("--dashboard: serves the local cluster's dashboard; a --scheduler "
+                          "serves its own: drop --dashboard")
+    if workers == 0:
+        raise ConfigError("--dashboard: --workers 0 runs in this process, with no cluster "
+                          "and no dashboard: drop --dashboard or use --workers >= 1")
+    if dashboard.startswith("["):
+        host, sep, port_text = dashboard[1:].partition("]:")
+    else:
+        host, sep, port_text = dashboard.rpartition(":")
+        if ":" in host:
+            sep = ""  # a bare IPv6 address: needs brackets
+    port = int(port_text) if sep and port_text.isdigit() else 0
+    if not host or not 1 <= port <= 65535:
+        raise ConfigError(f"--dashboard: expected HOST:PORT with PORT in 1..65535 (IPv6 as "
+                          f"[::1]:8787), e.g. {DASHBOARD_EXAMPLE}, got {dashboard!r}")
+    if not have_bokeh():
+        raise ConfigError("--dashboard: the Dask dashboard needs bokeh (pip install "
+                          "'bokeh>=3.1'); install it or drop --dashboard")
+    return host
+
+
+def have_bokeh() -> bool:
+    """Whether bokeh, which the Dask dashboard needs, is installed."""
+    return importlib.util.find_spec("bokeh") is not None
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an IP address) is this machine's loopback only."""
+    if host.lower() in ("localhost", "localhost.localdomain"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def run_sweep(
     sweep: Sweep,
     out: str | Path,
@@ -206,6 +255,7 @@ def run_sweep(
     workers: int = 2,
     dashboard: str | None = None,
     progress: ProgressFn | None = None,
+    on_dashboard: Callable[[str], None] | None = None,
 ) -> SweepReport:
     """Run every pending run of ``sweep`` and write the results into ``out``.
 
@@ -217,7 +267,9 @@ def run_sweep(
         ``LocalCluster`` on 127.0.0.1 with ``workers`` single-threaded worker processes.
     workers : worker processes of the local cluster; 0 runs in this process, without Dask.
     dashboard : address for the local cluster's dashboard (``127.0.0.1:8787``); None: none.
+        Checked by ``check_dashboard``.
     progress : called as ``progress(done, total)`` at the start and once per run written.
+    on_dashboard : called with the dashboard's URL once the local cluster serves it.
 
     Returns
     -------
@@ -225,6 +277,7 @@ def run_sweep(
     """
     if workers < 0:
         raise ValueError(f"workers: must be >= 0, got {workers}")
+    check_dashboard(dashboard, scheduler, workers)
     with SweepStore(sweep, out) as store:
         report = SweepReport(sweep.n_runs, store.n_done)
         if progress is not None:
@@ -237,7 +290,8 @@ def run_sweep(
             if scheduler is None and workers == 0:
                 _run_here(sweep, pending, writer)
             else:
-                _run_on_dask(sweep, pending, writer, scheduler, workers, dashboard)
+                _run_on_dask(sweep, pending, writer, scheduler, workers, dashboard,
+                             on_dashboard)
         except KeyboardInterrupt:
             report.interrupted = True
     return report
@@ -258,7 +312,8 @@ def _payload(sweep: Sweep, batch: Sequence[int]) -> list[tuple[int, str]]:
 
 
 def _run_on_dask(sweep: Sweep, pending: Sequence[int], writer: _Writer, scheduler: str | None,
-                 workers: int, dashboard: str | None) -> None:
+                 workers: int, dashboard: str | None,
+                 on_dashboard: Callable[[str], None] | None = None) -> None:
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
@@ -271,13 +326,24 @@ def _run_on_dask(sweep: Sweep, pending: Sequence[int], writer: _Writer, schedule
             # only CRITICAL: at shutdown a worker's heartbeat can race the scheduler closing
             # and log a CommClosedError traceback that means nothing; a failing run still
             # reaches the client as its exception and is reported per run.
-            with _children_ignore_sigint():
-                cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                       processes=True, host="127.0.0.1",
-                                       dashboard_address=dashboard or "127.0.0.1:0",
-                                       scheduler_kwargs={"dashboard": dashboard is not None},
-                                       silence_logs=logging.CRITICAL)
+            try:
+                with _children_ignore_sigint():
+                    cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                           processes=True, host="127.0.0.1",
+                                           dashboard_address=dashboard or "127.0.0.1:0",
+                                           scheduler_kwargs={"dashboard": dashboard is not None},
+                                           silence_logs=logging.CRITICAL)
+            except Exception as err:  # distributed wraps any start failure in RuntimeError
+                cause = err.__cause__ or err
+                detail = f"{type(cause).__name__}: {cause}"
+                if dashboard is not None:
+                    raise ConfigError(f"--dashboard: the local cluster could not start with "
+                                      f"its dashboard on {dashboard} ({detail})") from None
+                raise ConfigError(f"--workers: the local Dask cluster could not start "
+                                  f"({detail})") from None
             client = Client(cluster)
+            if dashboard is not None and on_dashboard is not None:
+                on_dashboard(str(cluster.dashboard_link))
         else:
             client = _connect(Client, scheduler)
         n_workers = max(1, len(client.scheduler_info()["workers"]))
