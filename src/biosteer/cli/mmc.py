@@ -23,7 +23,8 @@ def _quantity(text: str, dimension: Dimension, option: str) -> float:
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder for the ideal and the figures (default: next to RESULT).")
 @click.option("--mu", default=None, metavar="QUANTITY",
-              help="MMC gain, e.g. '0.001 /mm' or 1 (SI, 1/m); default: the result's scenario.")
+              help="MMC gain, e.g. '0.001 /mm' or 1 (SI, 1/m); default: the result's scenario "
+                   "(or, for a robot log, its lab file's [law] mu).")
 @click.option("--cell-size", default="100 mm", show_default=True, metavar="QUANTITY",
               help="Side of an occupancy-grid cell for the coverage figure.")
 @click.option("--speed", "speeds", multiple=True, metavar="QUANTITY",
