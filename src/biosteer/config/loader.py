@@ -7,6 +7,12 @@ Field metadata drives conversion:
 - ``{"unit_items": (Dimension | None, ...)}``: a list of fixed-length rows (``[[20.0, 1]]``)
   whose columns are converted by position (``None`` leaves a column as it is).
 - ``{"choices": (...)}``: the value must be one of them.
+- ``{"columns": ("time", "K")}``, ``{"example": ...}``: names of a ``unit_items`` field's
+  columns and an example value, for messages (``example`` also serves a field shown in the
+  "expected a table" message of its dataclass).
+
+A table-valued key given a plain value (``noise = 0.05``) is an error naming the key, its
+fields and an example.
 
 Unknown keys are errors naming the key and the allowed ones; errors raised by a dataclass's
 ``__post_init__`` (messages start with the field name) come back prefixed with the table path.
@@ -15,6 +21,7 @@ Unknown keys are errors naming the key and the allowed ones; errors raised by a 
 from __future__ import annotations
 
 import dataclasses
+import json
 import tomllib
 import types
 import typing
@@ -31,21 +38,58 @@ def _join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 
 
-def _convert(value: Any, meta: Mapping[str, Any], type_hint: Any, where: str) -> Any:
-    unit: Dimension | None = meta.get("unit")
-    items = meta.get("unit_items")
-    if items is not None:
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where}: expected a list of rows like {list(items)!r}")
-        rows = []
-        for r, row in enumerate(value):
-            if not isinstance(row, list | tuple) or len(row) != len(items):
-                raise ConfigError(f"{where}[{r}]: expected a row of {len(items)} values")
+def _describe_column(dim: Dimension | None) -> str:
+    """``TIME`` -> ``"a time like '1.5 s'"``; ``None`` (a column kept as it is) -> ``"a value"``."""
+    if dim is None:
+        return "a value"
+    article = "an" if dim.name[:1] in "aeiou" else "a"
+    return f"{article} {dim.name} like '1.5 {dim.describe()}'"
+
+
+def _rows_shape(meta: Mapping[str, Any], noun: str = "rows") -> str:
+    """Rows of a ``unit_items`` field: ``"[time, K] rows (time: a time like '1.5 s')"``.
+
+    Column names come from the ``columns`` metadata when given, else each column is described.
+    """
+    items: tuple[Dimension | None, ...] = tuple(meta["unit_items"])
+    names = meta.get("columns")
+    if names is None:
+        return "[" + ", ".join(_describe_column(d) for d in items) + f"] {noun}"
+    units = [f"{n}: {_describe_column(d)}" for n, d in zip(names, items, strict=True) if d]
+    note = f" ({'; '.join(units)})" if units else ""
+    return "[" + ", ".join(names) + f"] {noun}{note}"
+
+
+def _rows_error(where: str, meta: Mapping[str, Any], value: Any) -> ConfigError:
+    example = meta.get("example")
+    hint = f", e.g. {json.dumps(example)}" if example is not None else ""
+    return ConfigError(f"{where}: expected a list of {_rows_shape(meta)}{hint}; "
+                       f"got {type(value).__name__} {value!r}")
+
+
+def _convert_rows(value: Any, meta: Mapping[str, Any], where: str) -> tuple[tuple[Any, ...], ...]:
+    items: tuple[Dimension | None, ...] = tuple(meta["unit_items"])
+    if not isinstance(value, list | tuple):
+        raise _rows_error(where, meta, value)
+    rows = []
+    for r, row in enumerate(value):
+        if not isinstance(row, list | tuple) or len(row) != len(items):
+            raise ConfigError(f"{where}[{r}]: expected a {_rows_shape(meta, 'row')} of "
+                              f"{len(items)} values; got {row!r}")
+        try:
             rows.append(tuple(
                 to_si(v, dim, f"{where}[{r}][{c}]") if dim is not None else v
                 for c, (v, dim) in enumerate(zip(row, items, strict=True))
             ))
-        return tuple(rows)
+        except UnitError as err:
+            raise ConfigError(str(err)) from None
+    return tuple(rows)
+
+
+def _convert(value: Any, meta: Mapping[str, Any], type_hint: Any, where: str) -> Any:
+    unit: Dimension | None = meta.get("unit")
+    if meta.get("unit_items") is not None:
+        return _convert_rows(value, meta, where)
     if unit is not None:
         try:
             return _to_si_nested(value, unit, where)
@@ -105,6 +149,37 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
     return value
 
 
+def _toml_literal(value: Any) -> str:
+    """A default value as TOML text, for examples in messages."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(_toml_literal(v) for v in value) + "]"
+    return json.dumps(value) if isinstance(value, str) else repr(value)
+
+
+def _not_a_table(path: str, fields: Mapping[str, dataclasses.Field[Any]], value: Any) -> str:
+    """``noise: expected a table of rotational_diffusion, got float 3.0; e.g. [noise] ...``.
+
+    The example uses the first field with an ``example`` in its metadata, else the first field
+    with a default.
+    """
+    where = path or "table"
+    got = f"got {type(value).__name__} {value!r}"
+    candidates = [f for f in fields.values() if "example" in f.metadata]
+    candidates += [f for f in fields.values() if f.default is not dataclasses.MISSING]
+    if not candidates:
+        return f"{where}: expected a table of {', '.join(fields)}, {got}"
+    first = candidates[0]
+    shown = first.metadata.get("example", first.default)
+    assignment = f"{first.name} = {_toml_literal(shown)}"
+    if path.replace(".", "").replace("_", "").isalnum():
+        example = f"[{path}] {assignment}"
+    else:
+        example = f"{{ {assignment} }}"
+    return f"{where}: expected a table of {', '.join(fields)}, {got}; e.g. {example}"
+
+
 def load_dataclass(cls: type[T], table: Mapping[str, Any] | None, path: str = "") -> T:
     """Validate ``table`` into an instance of the frozen dataclass ``cls``.
 
@@ -125,11 +200,11 @@ def load_dataclass(cls: type[T], table: Mapping[str, Any] | None, path: str = ""
     """
     if not dataclasses.is_dataclass(cls):
         raise TypeError(f"{cls!r} is not a dataclass")
-    data = dict(table or {})
-    if not isinstance(table, Mapping | None):
-        raise ConfigError(f"{path or 'table'}: expected a table, got {type(table).__name__}")
-    hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    if not isinstance(table, Mapping | None):
+        raise ConfigError(_not_a_table(path, fields, table))
+    data = dict(table or {})
+    hints = typing.get_type_hints(cls)
     for key in data:
         if key not in fields:
             allowed = ", ".join(sorted(fields))

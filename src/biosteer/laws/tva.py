@@ -40,7 +40,8 @@ class TVAParams:
     k: int = field(default=3, metadata={"doc": "neighbourhood size K"})
     mu: float = field(default=1.0, metadata={"unit": FREQUENCY, "doc": "gain, 1/s"})
     k_schedule: tuple[tuple[float, int], ...] = field(
-        default=(), metadata={"unit_items": (TIME, None), "doc": "[[time, K], ...]"}
+        default=(), metadata={"unit_items": (TIME, None), "columns": ("time", "K"),
+                              "example": [["20 s", 1]], "doc": "[[time, K], ...]"}
     )
     fallback_tol: float = field(default=1e-9, metadata={"doc": "relative tolerance of |v_COM|"})
 
@@ -53,7 +54,7 @@ class TVAParams:
         if any(b <= a for a, b in itertools.pairwise(times)):
             raise ValueError("k_schedule: times must be strictly increasing")
         for _, k in self.k_schedule:
-            if not isinstance(k, int | np.integer) or k < 1:
+            if not isinstance(k, int | np.integer) or isinstance(k, bool) or k < 1:
                 raise ValueError(f"k_schedule: every K must be a whole number >= 1, got {k!r}")
         if not self.fallback_tol >= 0:
             raise ValueError(f"fallback_tol: must be >= 0, got {self.fallback_tol!r}")
@@ -68,7 +69,26 @@ class TVAParams:
 
     @property
     def k_max(self) -> int:
+        """The largest K in force at any time (``k`` or a ``k_schedule`` entry)."""
         return max([self.k, *[int(k) for _, k in self.k_schedule]])
+
+    def check_run(self, n_agents: int, duration: float) -> None:
+        """Check K and the schedule against a run of ``n_agents`` agents lasting ``duration`` s.
+
+        Raises ``ValueError`` with a message that starts with the offending field (``k`` or
+        ``k_schedule``): every K must be at most ``n_agents - 1``, and a change at or after the
+        end of the run would never take effect.
+        """
+        top = n_agents - 1
+        if self.k > top:
+            raise ValueError(f"k: must be between 1 and n_agents - 1 = {top}, got {self.k}")
+        for start, k in self.k_schedule:
+            if k > top:
+                raise ValueError(f"k_schedule: every K must be between 1 and n_agents - 1 = "
+                                 f"{top}, got {k} at {start:g} s")
+            if start >= duration:
+                raise ValueError(f"k_schedule: the change to K = {k} at {start:g} s is not "
+                                 f"before the end of the run (duration = {duration:g} s)")
 
 
 def neighbourhood_direction(

@@ -29,6 +29,7 @@ initial placement) and the time grid. Example::
 from __future__ import annotations
 
 import copy
+import dataclasses
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -53,7 +54,8 @@ class SpeedSpec:
     (``value`` is the mean; ``amplitude``, ``period``, ``phase`` = "zero" | "random") or
     ``table`` (``times`` and one row of ``values`` per time, piecewise constant)."""
 
-    value: tuple[float, ...] | float = field(default=0.06, metadata={"unit": SPEED})
+    value: tuple[float, ...] | float = field(default=0.06, metadata={"unit": SPEED,
+                                                                     "example": "60 mm/s"})
     profile: str = field(default="constant", metadata={"choices": PROFILES})
     amplitude: tuple[float, ...] | float = field(default=0.0, metadata={"unit": SPEED})
     period: float = field(default=10.0, metadata={"unit": TIME})
@@ -116,7 +118,8 @@ class NoiseSpec:
     ``rotational_diffusion`` = D_r (rad^2/s: a free planar agent's heading spreads with
     variance 2 D_r t). 0, the default, is the noise-free law."""
 
-    rotational_diffusion: float = field(default=0.0, metadata={"unit": ROTATIONAL_DIFFUSION})
+    rotational_diffusion: float = field(default=0.0, metadata={"unit": ROTATIONAL_DIFFUSION,
+                                                               "example": "0.05 rad^2/s"})
 
     def __post_init__(self) -> None:
         if not self.rotational_diffusion >= 0:
@@ -179,7 +182,10 @@ _TOP_KEYS = ("name", "description", "dimension", "n_agents", "duration", "dt", "
 
 def load_law(table: Mapping[str, Any] | None, path: str = "law") -> tuple[LawSpec, Any]:
     """A ``[law]`` table (``name`` plus that law's parameters) -> (spec, params)."""
-    if not isinstance(table, Mapping) or "name" not in table:
+    if table is not None and not isinstance(table, Mapping):
+        raise ConfigError(f"{path}: expected a table of name and the law's parameters, got "
+                          f"{type(table).__name__} {table!r}; e.g. [{path}] name = \"tva\"")
+    if table is None or "name" not in table:
         raise ConfigError(f"{path}.name: required key is missing (e.g. name = \"tva\")")
     rest = {k: v for k, v in table.items() if k != "name"}
     try:
@@ -223,11 +229,6 @@ def scenario_from_table(table: Mapping[str, Any],
     if spec.n_agents is not None and n_agents != spec.n_agents:
         raise ConfigError(f"n_agents: law {spec.name!r} couples exactly {spec.n_agents} agents, "
                           f"got {n_agents}")
-    k_max = getattr(params, "k_max", None)
-    if k_max is not None and k_max > n_agents - 1:
-        raise ConfigError(
-            f"law.k: must be between 1 and n_agents - 1 = {n_agents - 1}, got {k_max}"
-        )
     record_every = number("record_every", 1, int)
     if record_every < 1:
         raise ConfigError(f"record_every: must be >= 1, got {record_every}")
@@ -236,11 +237,17 @@ def scenario_from_table(table: Mapping[str, Any],
         dt = to_si(table.get("dt", 0.04), TIME, "dt")
     except ValueError as err:
         raise ConfigError(str(err)) from None
-    if not dt > 0 or not duration > 0:
-        raise ConfigError("dt, duration: must be > 0")
+    for key, step in (("dt", dt), ("duration", duration)):
+        if not step > 0:
+            raise ConfigError(f"{key}: must be > 0 s, got {step:g}")
+    overridden = set(changed or ())
+    if "duration" in overridden and not overridden & {"law", "law.k_schedule"}:
+        params = _drop_late_changes(params, duration)
+    _check_law_run(params, n_agents, duration)
     testbed = table.get("testbed")
     if testbed is not None and not isinstance(testbed, Mapping):
-        raise ConfigError("testbed: expected a table")
+        raise ConfigError(f"testbed: expected a table, got {type(testbed).__name__} "
+                          f"{testbed!r}")
     speed = load_dataclass(SpeedSpec, table.get("speed"), "speed")
     initial = load_dataclass(InitialSpec, table.get("initial"), "initial")
     noise = load_dataclass(NoiseSpec, table.get("noise"), "noise")
@@ -279,6 +286,34 @@ def scenario_from_table(table: Mapping[str, Any],
         testbed=dict(testbed) if testbed is not None else None,
         noise=noise,
     )
+
+
+def _drop_late_changes(params: Any, duration: float) -> Any:
+    """A base scenario's ``k_schedule`` entries at or after a shortened ``duration`` (set on top,
+    e.g. ``--set duration="4 s"`` for a quick look) are dropped: they were meant for the base's
+    longer run and would never take effect."""
+    schedule = getattr(params, "k_schedule", None)
+    if not schedule:
+        return params
+    kept = tuple(row for row in schedule if row[0] < duration)
+    return dataclasses.replace(params, k_schedule=kept) if kept != schedule else params
+
+
+def _check_law_run(params: Any, n_agents: int, duration: float) -> None:
+    """Law parameters against the run: the law's own ``check_run`` (TVA: K and ``k_schedule``
+    against ``n_agents`` and ``duration``), else a generic ``k_max`` check."""
+    check = getattr(params, "check_run", None)
+    if check is not None:
+        try:
+            check(n_agents, duration)
+        except ValueError as err:
+            raise ConfigError(f"law.{err}") from None
+        return
+    k_max = getattr(params, "k_max", None)
+    if k_max is not None and k_max > n_agents - 1:
+        raise ConfigError(
+            f"law.k: must be between 1 and n_agents - 1 = {n_agents - 1}, got {k_max}"
+        )
 
 
 # Keys that only mean something for some choices; given with another choice they would be
