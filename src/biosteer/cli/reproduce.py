@@ -38,5 +38,9 @@ def reproduce_cmd(backend: str, out: Path, quick: bool, no_animations: bool) -> 
     for c in result.claims:
         table.add_row(c.statement, c.measured, "[green]yes" if c.holds else "[red]no")
     console.print(table)
+    if quick:
+        from biosteer.report.reproduce import QUICK_NOTE
+
+        console.print(QUICK_NOTE)
     console.print(f"total {result.timings['total']:.1f} s")
     click.echo(str(result.report))

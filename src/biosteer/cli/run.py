@@ -4,26 +4,10 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import click
 
 from biosteer.cli.common import console, progress_bar, stdout, summary_table, user_errors
-
-if TYPE_CHECKING:
-    from biosteer.scenarios.spec import Scenario
-
-
-def check_large(sc: Scenario) -> None:
-    """Refuse, before any progress bar, a scenario the large engine cannot run (the checks
-    of ``biosteer.io.zarr_store.run_large_scenario``, with its messages)."""
-    from biosteer.laws.tva import TVAParams
-
-    if not isinstance(sc.law_params, TVAParams):
-        raise ValueError(f"law: the large engine runs the TVA law only, got {sc.law!r}")
-    if sc.noise.rotational_diffusion > 0:
-        raise ValueError("noise.rotational_diffusion: the large engine runs the noise-free "
-                         "law; use --engine exact for turning noise")
 
 
 @click.command("run")
@@ -81,8 +65,10 @@ def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figu
         if backend not in (None, "ideal"):
             raise click.UsageError("--engine large simulates ideal agents; drop --backend")
         backend = "ideal"  # the large engine is an ideal simulation, whatever [testbed] says
+        from biosteer.io.zarr_store import check_large_scenario
+
         with user_errors():
-            check_large(sc)
+            check_large_scenario(sc)
     elif backend is None and sc.testbed is not None:
         from biosteer.testbed.run import scenario_testbed
 

@@ -188,6 +188,15 @@ def run_large_tva_to_zarr(
     return run_large_tva(initial, params, dt=dt, steps=steps, recorder=rec, **options)
 
 
+def check_large_scenario(sc: Scenario) -> None:
+    """Refuse (``ValueError`` naming the key) a scenario the large engine cannot run."""
+    if not isinstance(sc.law_params, TVAParams):
+        raise ValueError(f"law: the large engine runs the TVA law only, got {sc.law!r}")
+    if sc.noise.rotational_diffusion > 0:
+        raise ValueError("noise.rotational_diffusion: the large engine runs the noise-free "
+                         "law; use --engine exact for turning noise")
+
+
 def run_large_scenario(
     sc: Scenario, *, store: str | os.PathLike[str] | None = None, decimate: int = 1,
     progress: ProgressFn | None = None, groups: bool = True,
@@ -201,13 +210,9 @@ def run_large_scenario(
     """
     from biosteer.simulate.large import run_large_tva
 
-    if not isinstance(sc.law_params, TVAParams):
-        raise ValueError(f"law: the large engine runs the TVA law only, got {sc.law!r}")
+    check_large_scenario(sc)
     if store is None and decimate != 1:
         raise ValueError("decimate: agent decimation needs a store")
-    if sc.noise.rotational_diffusion > 0:
-        raise ValueError("noise.rotational_diffusion: the large engine runs the noise-free "
-                         "law; use --engine exact for turning noise")
     initial = build_initial(sc)
     meta = {"scenario": sc.to_toml(), "scenario_name": sc.name, "law": sc.law}
     meta.update(attrs or {})

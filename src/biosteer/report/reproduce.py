@@ -43,6 +43,11 @@ class Reproduction:
     timings: dict[str, float]
 
 
+QUICK_NOTE = ("Quick mode: the runs are shortened, so claims about long-time behaviour (the "
+              "pure MMC error and E drifting away) may not hold here; run without --quick "
+              "for the paper's durations.")
+
+
 def robot_runs(backend: str, out: Path, quick: bool, log: Log
                ) -> tuple[dict[str, xr.Dataset], dict[str, float]]:
     """Run the five robot scenarios on ``backend``; save each as ``out/runs/<name>.nc``."""
@@ -185,6 +190,8 @@ def reproduce(out: str | Path, backend: str = "kinematic", *, quick: bool = Fals
     notes = [f"Backend: {backend}. Runs: {', '.join(ROBOT_RUNS)}"
              + (" (quick: shortened)" if quick else "") + ". Every number below is computed "
              "from these runs; thresholds are stated in biosteer.analysis.claims."]
+    if quick:
+        notes.append(QUICK_NOTE)
     tables = {f"Test-bed tracking ({backend}): commanded vs achieved turning rate "
               "(achieved = measured heading change over the next tick)": tracking_rows(runs)}
     report = write_report(folder / "report.html", "biosteer: reproducing the paper", claims,

@@ -33,6 +33,7 @@ Every table is validated on load; unknown keys are errors naming the key and the
 
 from __future__ import annotations
 
+import math
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -324,15 +325,17 @@ def lab_from_table(table: Mapping[str, Any], text: str = "") -> Lab:
     if spec.n_agents is not None and len(robots) != spec.n_agents:
         raise ConfigError(f"robots: law {spec.name!r} couples exactly {spec.n_agents} robots, "
                           f"got {len(robots)} ({', '.join(names)})")
-    k_max = getattr(params, "k_max", None)
-    if k_max is not None and k_max > len(robots) - 1:
-        raise ConfigError(f"law.k: must be between 1 and n_robots - 1 = {len(robots) - 1}, "
-                          f"got {k_max}")
     try:
         rate = to_si(table.get("rate", 25.0), FREQUENCY, "rate")
         duration = to_si(table.get("duration", 0.0), TIME, "duration")
     except ValueError as err:
         raise ConfigError(str(err)) from None
+    check_run = getattr(params, "check_run", None)
+    if check_run is not None:  # K and its schedule against the robots (0 = until stopped)
+        try:
+            check_run(len(robots), duration if duration > 0 else math.inf)
+        except ValueError as err:
+            raise ConfigError(f"law.{str(err).replace('n_agents', 'n_robots')}") from None
     if not 0 < rate <= 1000:
         raise ConfigError(f"rate: must be in (0, 1000] Hz, got {rate}")
     if duration < 0:

@@ -131,5 +131,7 @@ def plot_theta_closed_form(ds: xr.Dataset, closed_form: np.ndarray, ax: Any = No
     ax.grid(alpha=0.3)
     err = np.abs(theta - closed_form).max()
     law = tomllib.loads(str(ds.attrs.get("scenario", ""))).get("law", {})
-    ax.set_title(f"two agents, mu = {law.get('mu', '?')}: max |error| = {err:.1e}")
+    mu = law.get("mu")
+    gain = f"{float(mu):g} Hz" if isinstance(mu, int | float) else str(mu or "?")
+    ax.set_title(f"two agents, mu = {gain}: max |error| = {err:.1e}")
     return ax
