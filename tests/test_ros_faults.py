@@ -72,7 +72,8 @@ def test_killing_testbed_stops_the_loop_safely(tmp_path: Path, domain: int) -> N
     with running([BIOSTEER, "testbed", *lab_args(domain), "--duration", "60"], domain,
                  tmp_path / "testbed.log") as testbed, \
             running([BIOSTEER, "deploy", *lab_args(domain), "--duration", "60", "--log",
-                     str(mcap)], domain, tmp_path / "deploy.log") as dep:
+                     str(mcap), "--out", str(tmp_path / "lost.nc")], domain,
+                    tmp_path / "deploy.log") as dep:
         wait_for(lambda: mcap.exists() and len(read_ticks(mcap)[1]) > 50, 60, "ticks logged")
         stop(testbed, signal.SIGKILL)
         killed = time.time()
@@ -85,6 +86,12 @@ def test_killing_testbed_stops_the_loop_safely(tmp_path: Path, domain: int) -> N
     last = ticks[-1]
     assert all(s == 0.0 for s in last.forward_speed) and all(r == 0.0 for r in last.turn_rate)
     assert not any(last.pose_valid)
+    # the run up to the loss is kept as the results file, tick for tick as in the log
+    import xarray as xr
+
+    kept = xr.load_dataset(tmp_path / "lost.nc")
+    assert kept.attrs["stopped_by"] == "lost poses"
+    assert kept.sizes["time"] == len(ticks)
 
 
 @pytest.mark.slow

@@ -117,6 +117,10 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: str | None, wait
             _serve_until_interrupted()
     except LostPoses as err:
         click.echo(f"deploy: {err}", err=True)
+        if out is not None and err.dataset is not None:
+            from biosteer.io.netcdf import save_result
+
+            click.echo(f"the run up to then: {save_result(err.dataset, out)}")
         sys.exit(3)
     except Shutdown as err:
         click.echo(f"deploy: {err}; every robot stopped", err=True)

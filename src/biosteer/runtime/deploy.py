@@ -66,7 +66,12 @@ class TimingSummary:
 
 
 class LostPoses(RuntimeError):
-    """Every robot's pose has been stale for longer than ``lost_timeout``."""
+    """Every robot's pose has been stale for longer than ``lost_timeout``; the robots are
+    stopped and ``dataset`` holds the run up to then (as ``deploy`` would have returned it)."""
+
+    def __init__(self, message: str, dataset: xr.Dataset | None = None) -> None:
+        super().__init__(message)
+        self.dataset = dataset
 
 
 def deploy(
@@ -159,10 +164,13 @@ def deploy(
         if on_tick is not None:
             on_tick(rec)
 
+    lost: list[str] = []
+
     def should_stop() -> bool:
         last = state["last_fresh"]
         if not math.isnan(last) and safe.now() - last > lost_timeout:
-            raise LostPoses(f"no fresh pose from any robot for {lost_timeout:g} s: stopped")
+            lost.append(f"no fresh pose from any robot for {lost_timeout:g} s: stopped")
+            return True
         return stop is not None and stop()
 
     try:
@@ -182,4 +190,7 @@ def deploy(
     )
     if stop is not None:
         ds.attrs["stopped_by"] = stop.name
+    if lost:
+        ds.attrs["stopped_by"] = "lost poses"
+        raise LostPoses(lost[0], ds)
     return ds
