@@ -138,3 +138,17 @@ duration = "20 s"
     pol = ds["final_polarization"].mean("replicate").values
     np.testing.assert_allclose(ds["noise_rotational_diffusion"].values, [0.0, 0.05, 2.0])
     assert pol[0] > 0.999 and pol[0] > pol[1] > pol[2]
+    # the time-to-align figure: uneven grid values evenly spaced and labelled, and the noise
+    # level at which no run aligned marked at the top instead of silently missing
+    from biosteer.sweeps.figures import plot_time_to_align
+    from biosteer.viz.style import pyplot
+
+    aligned = ds["time_to_align"].values  # (noise level, replicate), NaN: never aligned
+    assert np.isfinite(aligned[0]).all() and np.isnan(aligned[2]).all()
+    ax = plot_time_to_align(ds, "noise.rotational_diffusion")
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["0", "0.05", "2"]
+    marks = [ln for ln in ax.get_lines() if ln.get_marker() == "x" and len(ln.get_xdata())]
+    never = np.nonzero(np.isnan(aligned).all(axis=1))[0]  # evenly spaced: position = index
+    assert sorted(float(m.get_xdata()[0]) for m in marks) == pytest.approx(never.tolist())
+    assert "rad^2/s" in ax.get_xlabel()
+    pyplot().close(ax.figure)

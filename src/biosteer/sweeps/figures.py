@@ -105,31 +105,70 @@ def plot_split_probability(ds: xr.Dataset, x: str, y: str | None = None, ax: Any
     return ax
 
 
+def _grid_positions(ds: xr.Dataset, values: np.ndarray) -> np.ndarray | None:
+    """Evenly spaced x positions for grid values that are not (0, 0.01, 0.05, 1 would
+    crowd on a linear axis); None where the values' own axis is fine (evenly spaced, a log
+    axis, a random sweep, or too many values)."""
+    if ds.attrs.get("sample") == "random" or values.size < 3 or values.size > 12:
+        return None
+    steps = np.diff(values)
+    if np.allclose(steps, steps[0], rtol=0.05):
+        return None
+    return np.arange(values.size, dtype=float)
+
+
 def plot_time_to_align(ds: xr.Dataset, x: str, hue: str | None = None, ax: Any = None) -> Any:
     """Median time to align (s) against ``x``, one line per value of ``hue``, with the
     inter-quartile range; runs that never aligned are left out (their count is in the
-    legend). Random sweeps show every run as a point. Returns the Axes."""
+    legend) and a grid value at which no run of a line aligned is marked x at the top.
+    Unevenly spaced grid values are drawn evenly spaced, labelled with their values. Random
+    sweeps show every run as a point. Returns the Axes."""
     _check_axes(ds, x, hue)
     plt = pyplot()
     if ax is None:
         _, ax = plt.subplots(figsize=(6, 4.5))
     frame = run_table(ds, "time_to_align")
     cx = _column(x)
+    values = np.unique(frame[cx].to_numpy(dtype=float))
+    log = ds[cx].attrs.get("scale") == "log"
+    positions = None if log else _grid_positions(ds, values)
+
+    def where(v: Any) -> Any:
+        if positions is None:
+            return v
+        return np.interp(np.asarray(v, dtype=float), values, positions)
+
     groups = [(None, frame)] if hue is None else list(frame.groupby(_column(hue)))
-    for (value, part), colour in zip(groups, agent_colours(len(groups)), strict=True):
+    unaligned: list[tuple[float, Any, int]] = []
+    for j, ((value, part), colour) in enumerate(zip(groups, agent_colours(len(groups)),
+                                                    strict=True)):
         never = int(part["time_to_align"].isna().sum())
         label = "" if hue is None else f"{hue} = {value}"
         label = f"{label} ({never} of {len(part)} never aligned)".strip()
         if ds.attrs.get("sample") == "random":
             ax.plot(part[cx], part["time_to_align"], "o", color=colour, ms=4, label=label)
             continue
+        none = part.groupby(cx)["time_to_align"].apply(lambda t: bool(t.isna().all()))
+        unaligned += [(float(v), colour, j) for v, flag in none.items() if flag]
         stats = part.groupby(cx)["time_to_align"].quantile([0.25, 0.5, 0.75]).unstack()
-        xs = stats.index.to_numpy()
+        xs = where(stats.index.to_numpy())
         ax.plot(xs, stats[0.5].to_numpy(), "o-", color=colour, label=label)
         ax.fill_between(xs, stats[0.25].to_numpy(), stats[0.75].to_numpy(), color=colour,
                         alpha=0.2)
+    if unaligned:
+        top = ax.get_ylim()[1]
+        shift = 0.06 * (1.0 if positions is not None else 0.0)
+        for v, colour, j in unaligned:
+            ax.plot([where(v) + shift * (j - (len(groups) - 1) / 2)], [top], "x", color=colour,
+                    ms=9, mew=2, clip_on=False)
+        ax.plot([], [], "x", color="0.3", ms=9, mew=2, label="no run aligned")
     _log_axes(ds, ax, x)
-    ax.set_xlabel(_label(ds, x))
+    if positions is not None:
+        ax.set_xticks(positions, [f"{v:g}" for v in values])
+    elif ds.attrs.get("sample") != "random" and values.size <= 12 and not log:
+        ax.set_xticks(values)
+    ax.set_xlabel(_label(ds, x) + (" (grid values, evenly spaced)" if positions is not None
+                                   else ""))
     ax.set_ylabel("time to align [s]")
     threshold = ds.attrs.get("align_threshold")
     on = "Theta/n" if ds.attrs.get("align_on") == "mean" else "Theta"
