@@ -67,7 +67,10 @@ def summary_table(ds: xr.Dataset, title: str) -> Table:
         ("simulated time [s]", f"{float(ds['time'][-1]):.2f}"),
     ]
     if "flock_contrast" in ds:
-        rows.append(("Theta = sum_i Theta_i", f"{float(ds['flock_contrast'][-1]):.3e}"))
+        theta = float(ds["flock_contrast"][-1])
+        # Theta >= 0; 1 - x_i . x_N of aligned agents can round to -1e-16 each
+        shown = f"{0.0:.3e} (round-off {theta:.0e})" if -1e-9 < theta < 0 else f"{theta:.3e}"
+        rows.append(("Theta = sum_i Theta_i", shown))
     rows.append(("polarization |mean x_i|", f"{float(ds['polarization'][-1]):.4f}"))
     if "n_groups" in ds:
         rows.append(("groups (K-NN graph)", int(ds["n_groups"][-1])))

@@ -19,6 +19,7 @@ import numpy as np
 import xarray as xr
 
 from biosteer.viz.style import agent_colours, pyplot
+from biosteer.viz.trajectories import include_arrow_tips
 
 
 def k_switch_times(ds: xr.Dataset) -> list[float]:
@@ -57,6 +58,7 @@ def plot_testbed_trajectories(ds: xr.Dataset, ax: Any = None, *, show_predator: 
             ax.annotate("", xy=pos[k, j] + arrow_length * tan[k, j], xytext=pos[k, j],
                         arrowprops={"arrowstyle": "->", "color": colour, "lw": 1.2})
         ax.plot(pos[-1, j, 0], pos[-1, j, 1], "o", color=colour, ms=4)
+    include_arrow_tips(ax, pos, tan, arrow_length)
     if show_predator and "predator_position" in ds:
         pp = ds["predator_position"].values
         ax.plot(pp[:, 0], pp[:, 1], ":", color="0.4", lw=1.0, label="predator")

@@ -11,6 +11,14 @@ import xarray as xr
 from biosteer.viz.style import agent_colours, pyplot
 
 
+def include_arrow_tips(ax: Any, pos: Any, tan: Any, length: float) -> None:
+    """Grow the Axes' data limits to the tips of the initial and final heading arrows
+    (annotations do not count towards autoscaling, so an arrow at the edge was cut off)."""
+    tips = np.concatenate([pos[0] + length * tan[0], pos[-1] + length * tan[-1]])[:, :2]
+    ax.update_datalim(tips)
+    ax.autoscale_view()
+
+
 def plot_trajectories(ds: xr.Dataset, ax: Any = None, max_agents: int = 60,
                       arrow_fraction: float = 0.06) -> Any:
     """Trajectories in the x-y plane (metres): initial and final heading arrows, final dots.
@@ -39,6 +47,7 @@ def plot_trajectories(ds: xr.Dataset, ax: Any = None, max_agents: int = 60,
             ax.annotate("", xy=pos[k, j] + length * tan[k, j], xytext=pos[k, j],
                         arrowprops={"arrowstyle": "->", "color": colour, "lw": 1.2})
         ax.plot(pos[-1, j, 0], pos[-1, j, 1], "o", color=colour, ms=4)
+    include_arrow_tips(ax, pos, tan, length)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
