@@ -55,34 +55,6 @@ def _counting_sort(cell_of, cell_start, cell_items, ncells):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def bin_agents(position, origin, inv_h, dims, cell_start, cell_items, cell_of):
-    """Counting sort of the agents into cells; returns ``sum_c count_c^2`` (occupancy seen).
-
-    position : (n, d) float; origin : (3,) float; inv_h : float, 1/m; dims : (3,) int;
-    cell_start : (prod(dims) + 1,) int, written; cell_items : (n,) int, written;
-    cell_of : (n,) int, scratch (allocated by the caller, so that memory is accounted for).
-    """
-    n, d = position.shape
-    ncells = cell_start.shape[0] - 1
-    cell_start[:] = 0
-    for i in range(n):
-        c = 0
-        for a in range(3):
-            q = 0
-            if a < d:
-                f = math.floor((position[i, a] - origin[a]) * inv_h)
-                q = int(min(max(f, 0.0), dims[a] - 1.0))
-            c = c * dims[a] + q
-        cell_of[i] = c
-        cell_start[c] += 1
-    return _counting_sort(cell_of, cell_start, cell_items, ncells)
-
-
-#: odd multiplier of the cell-key hash (2^64 / golden ratio, as a signed 64-bit integer)
-HASH_MULTIPLIER = -7046029254386353131
-
-
-@nb.njit(cache=True, error_model="numpy")
 def cell_key_of(position, i, origin, inv_h, dims):
     """Linear key of the cell of agent ``i``."""
     d = position.shape[1]
@@ -94,6 +66,28 @@ def cell_key_of(position, i, origin, inv_h, dims):
             q = int(min(max(f, 0.0), dims[a] - 1.0))
         c = c * dims[a] + q
     return c
+
+
+@nb.njit(cache=True, error_model="numpy")
+def bin_agents(position, origin, inv_h, dims, cell_start, cell_items, cell_of):
+    """Counting sort of the agents into cells; returns ``sum_c count_c^2`` (occupancy seen).
+
+    position : (n, d) float; origin : (3,) float; inv_h : float, 1/m; dims : (3,) int;
+    cell_start : (prod(dims) + 1,) int, written; cell_items : (n,) int, written;
+    cell_of : (n,) int, scratch (allocated by the caller, so that memory is accounted for).
+    """
+    n = position.shape[0]
+    ncells = cell_start.shape[0] - 1
+    cell_start[:] = 0
+    for i in range(n):
+        c = cell_key_of(position, i, origin, inv_h, dims)
+        cell_of[i] = c
+        cell_start[c] += 1
+    return _counting_sort(cell_of, cell_start, cell_items, ncells)
+
+
+#: odd multiplier of the cell-key hash (2^64 / golden ratio, as a signed 64-bit integer)
+HASH_MULTIPLIER = -7046029254386353131
 
 
 @nb.njit(cache=True, error_model="numpy")
