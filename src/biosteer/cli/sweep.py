@@ -6,14 +6,10 @@ import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import click
 
 from biosteer.cli.common import console, user_errors
-
-if TYPE_CHECKING:
-    from biosteer.sweeps.spec import Sweep
 
 INTERRUPTED = 130
 
@@ -40,17 +36,6 @@ def runs_bar(description: str, total: int) -> Iterator[Callable[[int, int], None
             bar.update(task, completed=done, left=_total - done)
 
         yield update
-
-
-def base_name(sweep: Sweep) -> str:
-    """The ``base`` of a sweep file as written (else the name of its first scenario)."""
-    import tomllib
-
-    try:
-        base = tomllib.loads(sweep.text).get("base") if sweep.text else None
-    except tomllib.TOMLDecodeError:
-        base = None
-    return str(base) if isinstance(base, str) else sweep.scenarios[0].name
 
 
 @click.command("sweep")
@@ -86,7 +71,7 @@ def sweep_cmd(sweep_file: Path, scheduler: str | None, workers: int, out: Path |
         click.echo(f"warning: --dashboard {dashboard} is reachable from the network, not only "
                    f"this machine; use 127.0.0.1:PORT to keep it local", err=True)
     if sweep.scenarios and sweep.scenarios[0].testbed is not None:
-        click.echo(f"{sweep.name}: runs the ideal simulation of {base_name(sweep)}; its "
+        click.echo(f"{sweep.name}: runs the ideal simulation of {sweep.base}; its "
                    f"[testbed] table (robots) is not used", err=True)
     folder = out if out is not None else Path("results") / "sweeps" / sweep.name
     where = scheduler or ("this process" if workers == 0 else f"{workers} local workers")

@@ -90,6 +90,8 @@ class Sweep:
     text: str
     scenarios: tuple[Scenario, ...] = field(repr=False)
     description: str = ""
+    base: str = ""
+    """The ``base`` scenario as the sweep file names it."""
 
     @property
     def dims(self) -> tuple[str, ...]:
@@ -263,6 +265,7 @@ def sweep_from_table(table: Mapping[str, Any], text: str = "", base_dir: Path | 
         runs_per_task=None if runs_per_task == "auto" else runs_per_task,
         text=text,
         scenarios=scenarios,
+        base=source,
     )
 
 
