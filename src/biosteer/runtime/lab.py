@@ -302,7 +302,7 @@ _TOP_KEYS = ("name", "rate", "duration", "dds", "law", "controller", "limits", "
 
 def lab_from_table(table: Mapping[str, Any], text: str = "") -> Lab:
     """Validate a LAB table; errors are ``ConfigError`` naming the dotted key."""
-    from biosteer.scenarios.spec import load_law
+    from biosteer.scenarios.spec import check_law_run, load_law
 
     for key in table:
         if key not in _TOP_KEYS:
@@ -330,12 +330,8 @@ def lab_from_table(table: Mapping[str, Any], text: str = "") -> Lab:
         duration = to_si(table.get("duration", 0.0), TIME, "duration")
     except ValueError as err:
         raise ConfigError(str(err)) from None
-    check_run = getattr(params, "check_run", None)
-    if check_run is not None:  # K and its schedule against the robots (0 = until stopped)
-        try:
-            check_run(len(robots), duration if duration > 0 else math.inf)
-        except ValueError as err:
-            raise ConfigError(f"law.{str(err).replace('n_agents', 'n_robots')}") from None
+    # K and its schedule against the robots (duration 0: until stopped)
+    check_law_run(params, len(robots), duration if duration > 0 else math.inf, "n_robots")
     if not 0 < rate <= 1000:
         raise ConfigError(f"rate: must be in (0, 1000] Hz, got {rate}")
     if duration < 0:

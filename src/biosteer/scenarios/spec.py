@@ -243,7 +243,7 @@ def scenario_from_table(table: Mapping[str, Any],
     overridden = set(changed or ())
     if "duration" in overridden and not overridden & {"law", "law.k_schedule"}:
         params = _drop_late_changes(params, duration)
-    _check_law_run(params, n_agents, duration)
+    check_law_run(params, n_agents, duration)
     testbed = table.get("testbed")
     if testbed is not None and not isinstance(testbed, Mapping):
         raise ConfigError(f"testbed: expected a table, got {type(testbed).__name__} "
@@ -299,21 +299,18 @@ def _drop_late_changes(params: Any, duration: float) -> Any:
     return dataclasses.replace(params, k_schedule=kept) if kept != schedule else params
 
 
-def _check_law_run(params: Any, n_agents: int, duration: float) -> None:
-    """Law parameters against the run: the law's own ``check_run`` (TVA: K and ``k_schedule``
-    against ``n_agents`` and ``duration``), else a generic ``k_max`` check."""
+def check_law_run(params: Any, n_agents: int, duration: float,
+                  count_name: str = "n_agents") -> None:
+    """Law parameters against the run, through the law's own ``check_run`` if it has one
+    (TVA: K and ``k_schedule`` against ``n_agents`` and ``duration``); ``ConfigError`` naming
+    ``law.<field>``, with ``count_name`` for what counts the agents (``n_robots`` in a lab)."""
     check = getattr(params, "check_run", None)
-    if check is not None:
-        try:
-            check(n_agents, duration)
-        except ValueError as err:
-            raise ConfigError(f"law.{err}") from None
+    if check is None:
         return
-    k_max = getattr(params, "k_max", None)
-    if k_max is not None and k_max > n_agents - 1:
-        raise ConfigError(
-            f"law.k: must be between 1 and n_agents - 1 = {n_agents - 1}, got {k_max}"
-        )
+    try:
+        check(n_agents, duration)
+    except ValueError as err:
+        raise ConfigError("law." + str(err).replace("n_agents", count_name)) from None
 
 
 # Keys that only mean something for some choices; given with another choice they would be
