@@ -205,7 +205,7 @@ def _gather(values, first, last, offset, out):
 class TurningNormals:
     """The standard normals of the turning noise of every step, in reused buffers.
 
-    ``draw(step)`` returns ``numpy.random.default_rng([seed, NOISE_STREAM, step])
+    ``draw(step)`` returns ``numpy.random.default_rng([seed, stream, step])
     .standard_normal(shape)``, bit for bit, drawn in ``nchunk`` chunks on numba's threads. The
     array returned is overwritten by the next draw. Buffers are kept between steps: fresh
     pages would cost more than the draw itself (about 12 B per sample).
@@ -215,10 +215,13 @@ class TurningNormals:
     seed : int, the run's seed.
     shape : tuple, ``(n, d - 1)``.
     nchunk : int, work units (1: numpy's own draw).
+    stream : int, the generator stream: ``NOISE_STREAM`` (the turning noise) by default;
+        ``biosteer.laws.ism.ISM_NOISE_STREAM`` gives the spin noise of the inertial spin model.
     """
 
-    def __init__(self, seed: int, shape: tuple[int, ...], nchunk: int) -> None:
-        self.seed, self.shape = int(seed), tuple(shape)
+    def __init__(self, seed: int, shape: tuple[int, ...], nchunk: int,
+                 stream: int = NOISE_STREAM) -> None:
+        self.seed, self.shape, self.stream = int(seed), tuple(shape), int(stream)
         total = math.prod(self.shape)
         self.nchunk = max(int(nchunk), 1) if total >= PARALLEL_FROM else 1
         self.length = math.ceil(total * (1.0 + REJECT_BUDGET) / self.nchunk) + OVERLAP
@@ -231,7 +234,7 @@ class TurningNormals:
 
     def draw(self, step: int) -> NDArray[np.float64]:
         """The normals of step ``step``, shape ``shape``."""
-        rng = np.random.default_rng([self.seed, NOISE_STREAM, int(step)])
+        rng = np.random.default_rng([self.seed, self.stream, int(step)])
         out = self._out
         if self.nchunk > 1:
             pcg = rng.bit_generator.state["state"]
@@ -254,8 +257,9 @@ class TurningNormals:
         return out.reshape(self.shape)
 
 
-def turning_normals(seed: int, step: int, shape: tuple[int, ...], nchunk: int
-                    ) -> NDArray[np.float64]:
-    """``numpy.random.default_rng([seed, NOISE_STREAM, step]).standard_normal(shape)``,
-    the same numbers, drawn in ``nchunk`` chunks on numba's threads (a fresh array)."""
-    return TurningNormals(seed, shape, nchunk).draw(step).copy()
+def turning_normals(seed: int, step: int, shape: tuple[int, ...], nchunk: int,
+                    stream: int = NOISE_STREAM) -> NDArray[np.float64]:
+    """``numpy.random.default_rng([seed, stream, step]).standard_normal(shape)`` (``stream``
+    defaults to ``NOISE_STREAM``), the same numbers, drawn in ``nchunk`` chunks on numba's
+    threads (a fresh array)."""
+    return TurningNormals(seed, shape, nchunk, stream).draw(step).copy()

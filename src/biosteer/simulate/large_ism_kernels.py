@@ -1,0 +1,89 @@
+"""Numba kernel of the large-flock inertial spin model (see ``biosteer.simulate.large_ism``).
+
+Imported lazily. Arrays are in the engine's slot order. The kernel repeats, per agent, the
+formulas of ``biosteer.laws.ism`` (the neighbour force, the noise impulse, the exact
+zero-order-hold spin step, the curvature and the contrast) in the same order of operations,
+so results agree with the exact engine to round-off.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from biosteer.neighbours.numba_cache import configure_cache
+
+configure_cache()
+
+import numba as nb  # noqa: E402  (the cache folder must be set before numba is imported)
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, psi, dt,
+                 inertia, turning, sigma, curvature, held, theta, nchunk):
+    """The ISM's spin step and curvature for every slot, given its K nearest.
+
+    Parameters
+    ----------
+    frame : (n, d, d) float, rows x, y[, z]; speed : (n,) float, m/s.
+    chosen : (n, K) int, slots of the K nearest of each slot, nearest first.
+    spin : (n, d - 1) float, the spin w (chi rad/s), advanced in place over the step.
+    kicks : (n, d - 1) standard normals in slot order, or (0, d - 1): the noise impulse is
+        ``kick * kicks[i]``; kick : float, ``sqrt(2 eta T dt)``.
+    coupling : float, J (1/s^2); decay : ``exp(-gamma dt)``; phi, psi : ``phi(gamma dt)``,
+        ``psi(gamma dt)`` of ``biosteer.laws.ism``; dt : float, s; inertia : chi.
+    turning : (n, d - 1) standard normals of the turning noise in slot order, or
+        (0, d - 1); sigma : float, rad/s (added as ``with_turning_noise`` adds it).
+    curvature : (n, d - 1) float, 1/m, written; held : (n, d - 1), written: the spin the step
+        started from (after the impulse), the ``spin`` diagnostic; theta : (n,), written: the
+        contrast ``1 - x_i . x_N``.
+    nchunk : int, work units.
+
+    Returns
+    -------
+    (nchunk,) float, the contrast summed over each chunk.
+    """
+    n, d = frame.shape[0], frame.shape[1]
+    k = chosen.shape[1]
+    noisy = kicks.shape[0] == n
+    turned = turning.shape[0] == n
+    nchunk = max(min(n, nchunk), 1)
+    per = (n + nchunk - 1) // nchunk
+    sums = np.zeros(nchunk)
+    for ch in nb.prange(nchunk):
+        acc = 0.0
+        for i in range(ch * per, min(n, (ch + 1) * per)):
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for t in range(k):
+                j = chosen[i, t]
+                s0 += frame[j, 0, 0]
+                s1 += frame[j, 0, 1]
+                if d == 3:
+                    s2 += frame[j, 0, 2]
+            for b in range(d - 1):
+                proj = frame[i, 1 + b, 0] * s0 + frame[i, 1 + b, 1] * s1
+                if d == 3:
+                    proj += frame[i, 1 + b, 2] * s2
+                force = coupling * proj
+                w = spin[i, b]
+                if noisy:
+                    w = w + kick * kicks[i, b]
+                held[i, b] = w
+                spin[i, b] = w * decay + force * dt * phi
+                mean = w * phi + force * dt * psi
+                c = mean / (inertia * speed[i])
+                if turned:
+                    c = c + (sigma * turning[i, b]) / speed[i]
+                curvature[i, b] = c
+            norm = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+            scale = norm if norm > 0 else 1.0
+            dot = frame[i, 0, 0] * (s0 / scale) + frame[i, 0, 1] * (s1 / scale)
+            if d == 3:
+                dot += frame[i, 0, 2] * (s2 / scale)
+            theta[i] = 1.0 - dot
+            acc += theta[i]
+        sums[ch] = acc
+    return sums
