@@ -4,9 +4,9 @@ Engines and backends:
 
 - ``engine="exact"``, ``backend=None`` (or ``"ideal"``): ideal agents, the exact zero-order-hold
   step (``biosteer.simulate.simulate``), any law, turning noise included.
-- ``engine="large"``: the numba large-flock engine (``biosteer.simulate.large``): TVA, ideal
-  agents, the same results to round-off; it can stream to a Zarr store (``store``, every
-  ``decimate``-th agent).
+- ``engine="large"``: the numba large-flock engine (``biosteer.simulate.large``): TVA and the
+  inertial spin model, informed agents, turning noise, ideal agents, the same results to
+  round-off; it can stream to a Zarr store (``store``, every ``decimate``-th agent).
 - ``backend="kinematic" | "mujoco"``: simulated Pioneer 3-DX robots under the control loop and
   the safety layer that real robots run under (``biosteer.testbed``), at the scenario's ``dt``.
 - ``backend="scenario"``: the scenario's ``[testbed] backend`` if it has a ``[testbed]`` table,
@@ -29,6 +29,7 @@ import xarray as xr
 
 from biosteer import __version__
 from biosteer.config.errors import ConfigError
+from biosteer.laws.ism import ISMParams
 from biosteer.laws.tva import TVAParams
 from biosteer.robots.loop import TickRecord
 from biosteer.scenarios.run import build_initial, build_speed, law_attrs, simulate_scenario
@@ -82,12 +83,15 @@ class RunPlan:
         return f"{sc.n_agents} agents" + (" (large)" if self.engine == "large" else "")
 
 
+LARGE_LAWS = (TVAParams, ISMParams)
+"""The laws' parameter classes the large engine runs (TVA and the inertial spin model)."""
+
+
 def check_large(sc: Scenario) -> None:
     """Refuse (``ConfigError`` naming the key) a scenario the large engine cannot run."""
-    if not isinstance(sc.law_params, TVAParams):
-        raise ConfigError(f"law.name: the large engine runs the TVA law only, got {sc.law!r}")
-    if sc.informed:
-        raise ConfigError("informed: the large engine has no informed agents; use engine exact")
+    if not isinstance(sc.law_params, LARGE_LAWS):
+        raise ConfigError(f"law.name: the large engine runs the tva and ism laws only, got "
+                          f"{sc.law!r}; use engine exact")
 
 
 def plan_run(sc: Scenario, *, engine: str = "exact", backend: str | None = None,
@@ -158,14 +162,16 @@ def _run_large(plan: RunPlan, recorder: Recorder | None, progress: ProgressFn | 
                meta: Mapping[str, Any]) -> xr.Dataset:
     import sys
 
-    from biosteer.simulate.large import prepare_kernels, run_large_tva
+    from biosteer.simulate.large import prepare_kernels, run_large_ism, run_large_tva
 
     sc = plan.scenario
+    ism = isinstance(sc.law_params, ISMParams)
 
     def notify(line: str) -> None:
         print(f"biosteer: {line}", file=sys.stderr, flush=True)
 
-    prepare_kernels(sc.dimension, noise=sc.noise.rotational_diffusion > 0, groups=plan.groups,
+    noisy = sc.noise.rotational_diffusion > 0 or (ism and sc.law_params.temperature > 0)
+    prepare_kernels(sc.dimension, noise=noisy, groups=plan.groups and not ism, ism=ism,
                     notify=notify)
     if plan.store is not None:
         if recorder is not None:
@@ -173,10 +179,14 @@ def _run_large(plan: RunPlan, recorder: Recorder | None, progress: ProgressFn | 
         from biosteer.io.zarr_store import ZarrRecorder
 
         recorder = ZarrRecorder(plan.store, agent_stride=plan.decimate)
-    return run_large_tva(build_initial(sc), sc.law_params, dt=sc.dt, steps=plan.steps,
-                         speed=build_speed(sc), record_every=sc.record_every,
-                         recorder=recorder, groups=plan.groups, progress=progress, attrs=meta,
-                         noise=sc.noise.rotational_diffusion, seed=sc.seed)
+    common: dict[str, Any] = {
+        "dt": sc.dt, "steps": plan.steps, "speed": build_speed(sc),
+        "record_every": sc.record_every, "recorder": recorder, "progress": progress,
+        "attrs": meta, "noise": sc.noise.rotational_diffusion, "seed": sc.seed,
+        "informed": sc.informed}
+    if ism:
+        return run_large_ism(build_initial(sc), sc.law_params, **common)
+    return run_large_tva(build_initial(sc), sc.law_params, groups=plan.groups, **common)
 
 
 def run(sc: Scenario, *, engine: str = "exact", backend: str | None = None,

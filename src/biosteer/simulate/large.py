@@ -1,4 +1,5 @@
-"""A fast TVA engine for large flocks (10^4 ... 10^6 agents), compiled with numba.
+"""A fast engine for large flocks (10^4 ... 10^6 agents), compiled with numba: TVA and the
+inertial spin model, with informed agents.
 
 One step is an exact K-nearest-neighbour search (``biosteer.neighbours.grid``), the TVA law with
 Algorithm 1's K + 1 fallback (``biosteer.laws.tva``), optionally the turning noise of
@@ -10,11 +11,14 @@ are near in memory) and re-sorted at each rebuild.
 Results agree with ``simulate(make_tva(params), ...)`` to round-off; the record has the same
 variables, plus the per-step traces ``flock_contrast_per_step``, ``polarization_per_step`` and
 ``fallbacks_per_step`` on the ``step`` dimension (kept even when snapshots are decimated).
+The inertial spin model (``run_large_ism``, ``biosteer.simulate.large_ism``) reuses the same
+neighbours; informed agents (``[[informed]]``, ``biosteer.simulate.large_informed``) run on
+either law.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -22,12 +26,17 @@ import xarray as xr
 
 from biosteer import __version__
 from biosteer.geometry.state import AgentState
+from biosteer.laws.informed import InformedSpec, choose_agents
+from biosteer.laws.ism import ISMParams
 from biosteer.laws.tva import TVAParams
 from biosteer.simulate.engine import ProgressFn
 from biosteer.simulate.large_engine import LargeTVA
+from biosteer.simulate.large_informed import LargeInformed
+from biosteer.simulate.large_ism import LargeISM
 from biosteer.simulate.record import MemoryRecorder, Recorder
 
-__all__ = ["TRACE_ATTRS", "LargeTVA", "TraceRecorder", "prepare_kernels", "run_large_tva"]
+__all__ = ["TRACE_ATTRS", "LargeISM", "LargeInformed", "LargeTVA", "TraceRecorder",
+           "prepare_kernels", "run_large_ism", "run_large_tva"]
 
 
 TRACE_ATTRS = {
@@ -45,13 +54,14 @@ class TraceRecorder(Recorder, Protocol):
     def finish_with(self, attrs: Mapping[str, Any], extra: xr.Dataset) -> xr.Dataset: ...
 
 
-def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True,
+def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: bool = False,
                     notify: Callable[[str], None] | None = None) -> float:
     """Load the engine's compiled kernels (compile them, the first time) on a small flock.
 
     Parameters
     ----------
-    dim : 2 or 3; noise, groups : also the kernels of the turning noise, of the groups.
+    dim : 2 or 3; noise, groups : also the kernels of the noise (turning noise, the ISM's
+        spin noise), of the groups; ism : also the inertial spin model's kernel.
     notify : called with a line before and after a compilation (not when the cache is warm).
 
     Returns
@@ -71,6 +81,10 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True,
         from biosteer.simulate import large_noise
 
         kernels += [large_noise._chunks, lk.gather_rows]
+    if ism:
+        from biosteer.simulate import large_ism_kernels as ik
+
+        kernels += [ik.ism_controls]
     cold = cached(kernels) is False
     if cold and notify is not None:
         notify("compiling the large engine's kernels (first run only; numba caches them) ...")
@@ -86,6 +100,10 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True,
     engine.advance()
     engine._rebuild(3)
     engine.compute_controls()
+    if ism:
+        spins = LargeISM(flock, ISMParams(k=3, temperature=0.1 if noise else 0.0), 0.04)
+        spins.compute_controls()
+        spins.snapshot()
     took = time.perf_counter() - t0
     if cold and notify is not None:
         notify(f"compiled in {took:.0f} s")
@@ -107,6 +125,7 @@ def run_large_tva(
     list_size: int | None = None,
     noise: float = 0.0,
     seed: int = 0,
+    informed: Sequence[InformedSpec] = (),
     own: bool = False,
 ) -> xr.Dataset:
     """Run TVA on a large flock; the fast counterpart of ``simulate(make_tva(params), ...)``.
@@ -124,6 +143,8 @@ def run_large_tva(
     attrs : extra Dataset attributes. list_size : int, see ``LargeTVA``.
     noise : float, rad^2/s, and seed : int: turning noise of rotational diffusion ``noise``
         keyed on ``seed``, the same as ``with_turning_noise(law, noise, dt, seed)``.
+    informed : ``[[informed]]`` tables: their agents (chosen at ``initial`` with ``seed``)
+        steer as ``biosteer.laws.informed.with_informed`` makes them.
     own : bool, the engine takes over (and overwrites) ``initial``'s arrays, see ``LargeTVA``.
     A recorder with a ``select_agents(n)`` method (``ZarrRecorder``) gets snapshots of the
     agents it keeps only.
@@ -134,25 +155,87 @@ def run_large_tva(
     ``flock_contrast_per_step``, ``polarization_per_step``, ``fallbacks_per_step`` (dim
     ``step``, coordinate ``step_time`` in s) over every step.
     """
+    _check_steps(steps, record_every)
+    chosen = [choose_agents(s, initial, seed) for s in informed]
+    engine: Any = LargeTVA(initial, params, dt, speed, list_size=list_size, noise=noise,
+                           seed=seed, own=own)
+    if informed:
+        engine = LargeInformed(engine, informed, chosen)
+    return drive_large(engine, steps=steps, record_every=record_every, recorder=recorder,
+                       groups=groups, progress=progress, attrs=attrs,
+                       dt=dt, dimension=initial.dim)
+
+
+def run_large_ism(
+    initial: AgentState,
+    params: ISMParams,
+    *,
+    dt: float,
+    steps: int,
+    speed: object = None,
+    record_every: int = 1,
+    recorder: Recorder | None = None,
+    progress: ProgressFn | None = None,
+    attrs: Mapping[str, Any] | None = None,
+    list_size: int | None = None,
+    noise: float = 0.0,
+    seed: int = 0,
+    informed: Sequence[InformedSpec] = (),
+    own: bool = False,
+) -> xr.Dataset:
+    """Run the inertial spin model on a large flock; the fast counterpart of
+    ``simulate(make_ism(params), ...)`` (see ``LargeISM``).
+
+    Parameters are those of ``run_large_tva`` (no groups: the exact engine's ISM records
+    none); the spin noise is keyed on ``params.seed``, the turning noise on ``seed``.
+
+    Returns
+    -------
+    xarray.Dataset with the variables of ``simulate`` at the snapshot times (the ISM's
+    diagnostics ``spin``, ``neighbours``, ``contrast``, ``flock_contrast``), plus the traces
+    ``flock_contrast_per_step`` and ``polarization_per_step`` over every step.
+    """
+    _check_steps(steps, record_every)
+    chosen = [choose_agents(s, initial, seed) for s in informed]
+    engine: Any = LargeISM(initial, params, dt, speed, list_size=list_size, noise=noise,
+                           seed=seed, own=own)
+    if informed:
+        engine = LargeInformed(engine, informed, chosen)
+    return drive_large(engine, steps=steps, record_every=record_every, recorder=recorder,
+                       groups=False, progress=progress, attrs=attrs,
+                       dt=dt, dimension=initial.dim,
+                       traces=("flock_contrast_per_step", "polarization_per_step"))
+
+
+def _check_steps(steps: int, record_every: int) -> None:
     if record_every < 1:
         raise ValueError(f"record_every: must be >= 1, got {record_every}")
     if steps < 1:
         raise ValueError(f"steps: must be >= 1, got {steps}")
-    engine = LargeTVA(initial, params, dt, speed, list_size=list_size, noise=noise, seed=seed,
-                      own=own)
+
+
+def drive_large(engine: Any, *, steps: int, dt: float, dimension: int, record_every: int = 1,
+                recorder: Recorder | None = None, groups: bool = True,
+                progress: ProgressFn | None = None, attrs: Mapping[str, Any] | None = None,
+                traces: Sequence[str] = tuple(TRACE_ATTRS)) -> xr.Dataset:
+    """Step a large engine (``LargeTVA``, ``LargeISM`` or ``LargeInformed``) ``steps`` times,
+    recording every ``record_every``-th state and the per-step ``traces`` (names of
+    ``TRACE_ATTRS``); see ``run_large_tva``. ``dt`` (s) and ``dimension`` go in the result's
+    attributes, with ``attrs``."""
     n_records = steps // record_every + 1 + (1 if steps % record_every else 0)
     rec = recorder if recorder is not None else MemoryRecorder(n_records)
     select = getattr(rec, "select_agents", None)
     agents = select(engine.n) if callable(select) else None
     if agents is not None and agents.size == engine.n:
         agents = None
-    trace = np.empty((steps + 1, 3))
+    keys = [name.removesuffix("_per_step") for name in traces]
+    trace = np.empty((steps + 1, len(keys)))
     slot = 0
     for k in range(steps + 1):
         keep = k % record_every == 0 or k == steps
         # without groups a decimated store needs the diagnostics of its agents only
         summary = engine.compute_controls(keep=keep, agents=None if groups else agents)
-        trace[k] = (summary["flock_contrast"], summary["polarization"], summary["fallbacks"])
+        trace[k] = [summary[key] for key in keys]
         if keep:
             rec.record(slot, *engine.snapshot(groups=groups, agents=agents))
             slot += 1
@@ -162,13 +245,13 @@ def run_large_tva(
         if progress is not None:
             progress(k + 1, steps)
     meta = {"biosteer_version": __version__, "dt": dt, "record_every": record_every,
-            "steps": steps, "dimension": initial.dim, "engine": "large"}
+            "steps": steps, "dimension": dimension, "engine": "large"}
     meta.update(attrs or {})
     step_time = engine.t0 + np.arange(steps + 1) * dt
-    traces = xr.Dataset(
-        {name: ("step", trace[:, c], TRACE_ATTRS[name]) for c, name in enumerate(TRACE_ATTRS)},
+    trace_ds = xr.Dataset(
+        {name: ("step", trace[:, c], TRACE_ATTRS[name]) for c, name in enumerate(traces)},
         coords={"step_time": ("step", step_time, {"units": "s"})},
     )
     if isinstance(rec, TraceRecorder):
-        return rec.finish_with(meta, traces)
-    return rec.finish(meta).merge(traces)
+        return rec.finish_with(meta, trace_ds)
+    return rec.finish(meta).merge(trace_ds)
