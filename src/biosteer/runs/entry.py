@@ -90,8 +90,8 @@ LARGE_LAWS = (TVAParams, ISMParams)
 def check_large(sc: Scenario) -> None:
     """Refuse (``ConfigError`` naming the key) a scenario the large engine cannot run."""
     if not isinstance(sc.law_params, LARGE_LAWS):
-        raise ConfigError(f"law.name: the large engine runs the tva and ism laws only, got "
-                          f"{sc.law!r}; use engine exact")
+        raise ConfigError(f"law.name: the large engine runs the TVA law only (or ism, the "
+                          f"inertial spin model), got {sc.law!r}; use engine exact")
 
 
 def plan_run(sc: Scenario, *, engine: str = "exact", backend: str | None = None,
