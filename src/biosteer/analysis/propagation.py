@@ -19,6 +19,11 @@ Nature Physics 10, 691, 2014), near 2 diffusive. The speed is the slope of ``h``
 ``tau(h)`` (hops/s, least squares) and the same for the median metric distance per hop (m/s).
 Over seeds (``propagation_study``) each quantity is given as mean and standard deviation.
 
+At scale (10^5-10^6 agents, the large engine) a run is not kept: ``TurnRecorder`` is the
+run's recorder and keeps only the positions and headings at ``t0``, the running arrival times,
+amplitudes and initiators (O(n) memory); hops come from one K-NN search and a breadth-first
+search from all initiators at once, the per-hop medians from one sort (nothing quadratic).
+
 ``propagation_claim`` is the row of the reproduce claims table for the paper's motivating
 claim ("starling flocks pass turns on at an almost constant speed; TVA conforms").
 """
@@ -35,9 +40,12 @@ import numpy as np
 import xarray as xr
 from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import shortest_path
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 from biosteer.analysis.claims import Claim
+from biosteer.geometry.state import AgentState
+from biosteer.laws.base import Controls
 from biosteer.neighbours.knn import knn
 from biosteer.scenarios.spec import Scenario
 
@@ -84,14 +92,27 @@ def knn_hops(position: FloatArray, k: int, sources: IntArray) -> IntArray:
     rows = np.repeat(np.arange(n), index.shape[1])
     graph = coo_matrix((np.ones(rows.size), (rows, index.ravel())), shape=(n, n)).tocsr()
     graph = graph.maximum(graph.T)
-    dist = shortest_path(graph, unweighted=True, indices=np.asarray(sources)).min(axis=0)
+    # one search from all sources at once: (n,), not (len(sources), n)
+    dist = dijkstra(graph, unweighted=True, indices=np.asarray(sources), min_only=True)
     return np.where(np.isfinite(dist), dist, -1).astype(np.int64)
 
 
 def metric_distance(position: FloatArray, sources: IntArray) -> FloatArray:
     """(n,) m: distance from each agent to the nearest of ``sources``."""
-    diff = position[:, None, :] - position[None, np.asarray(sources), :]
-    return np.asarray(np.linalg.norm(diff, axis=-1).min(axis=1), dtype=float)
+    source = np.asarray(position)[np.asarray(sources)]
+    _, nearest = cKDTree(source).query(position)
+    return np.asarray(np.linalg.norm(position - source[nearest], axis=-1), dtype=float)
+
+
+def _by_hop(hops: IntArray) -> tuple[IntArray, IntArray, IntArray]:
+    """The hops ``h >= 1`` present, and for each the agents at it: ``order[start[i]:
+    start[i + 1]]`` (one stable sort instead of a mask per hop)."""
+    order = np.argsort(hops, kind="stable")
+    sorted_hops = hops[order]
+    first = int(np.searchsorted(sorted_hops, 1))
+    order = order[first:]
+    values, start = np.unique(sorted_hops[first:], return_index=True)
+    return values, order, np.append(start, order.size)
 
 
 def _lsq(x: FloatArray, y: FloatArray) -> float:
@@ -106,11 +127,13 @@ def per_hop(hops: IntArray, values: FloatArray, reached: NDArray[np.bool_]
     """The hops ``h >= 1`` where at least ``REACHED`` of the agents were reached, and the
     median of ``values`` over the reached agents of each."""
     out_h, out_v = [], []
-    for h in np.unique(hops[hops >= 1]):
-        at = hops == h
-        if reached[at].mean() >= REACHED:
+    levels, order, start = _by_hop(hops)
+    for i, h in enumerate(levels):
+        at = order[start[i]:start[i + 1]]
+        ok = reached[at]
+        if ok.mean() >= REACHED:
             out_h.append(int(h))
-            out_v.append(float(np.median(values[at & reached])))
+            out_v.append(float(np.median(values[at[ok]])))
     return np.asarray(out_h, dtype=np.int64), np.asarray(out_v, dtype=float)
 
 
@@ -147,7 +170,6 @@ def measure_turn(ds: xr.Dataset, t0: float, delta: float, k: int | None = None) 
     module docstring). ``k``: the K-NN graph's K (default the result's ``law_k``)."""
     if "informed" not in ds:
         raise ValueError("informed: the result has no informed agents (no [[informed]] table)")
-    k = int(ds.attrs.get("law_k", 6) if k is None else k)
     time = ds["time"].values
     start = int(np.searchsorted(time, t0 - 1e-9))
     if start >= time.size - 1:
@@ -156,7 +178,16 @@ def measure_turn(ds: xr.Dataset, t0: float, delta: float, k: int | None = None) 
     angle = turned_angle(tangent, tangent[0])
     arrival = arrival_times(time[start:], angle, abs(delta) / 2)
     initiators = np.nonzero(ds["informed"].values[start:].any(axis=0))[0]
-    position = ds["position"].values[start]
+    return _measured(ds["position"].values[start], arrival, angle.max(axis=0), initiators,
+                     t0, delta, ds.attrs, k, ds["agent"].values)
+
+
+def _measured(position: FloatArray, arrival: FloatArray, amplitude: FloatArray,
+              initiators: IntArray, t0: float, delta: float, attrs: Any, k: int | None,
+              agent: Any = None) -> xr.Dataset:
+    """``measure_turn``'s Dataset from the per-agent arrival times and amplitudes, the
+    positions at ``t0`` and the initiators (the run's ``attrs`` give ``law_k``)."""
+    k = int(attrs.get("law_k", 6) if k is None else k)
     hops = knn_hops(position, k, initiators)
     distance = metric_distance(position, initiators)
     delay = arrival - np.nanmedian(arrival[initiators])
@@ -167,19 +198,91 @@ def measure_turn(ds: xr.Dataset, t0: float, delta: float, k: int | None = None) 
          "hops": ("agent", hops, {"long_name": "hops from the nearest initiator, K-NN graph"}),
          "distance": ("agent", distance, {"units": "m",
                                           "long_name": "distance to the nearest initiator"}),
-         "amplitude": ("agent", angle.max(axis=0), {"units": "rad",
-                                                    "long_name": "largest turn after t0"}),
+         "amplitude": ("agent", amplitude, {"units": "rad",
+                                            "long_name": "largest turn after t0"}),
          "initiator": ("agent", np.isin(np.arange(hops.size), initiators))},
-        coords={"agent": ds["agent"].values},
-        attrs={**{a: ds.attrs[a] for a in ("law", "scenario_name", "seed") if a in ds.attrs},
+        coords={"agent": np.arange(hops.size) if agent is None else agent},
+        attrs={**{a: attrs[a] for a in ("law", "scenario_name", "seed") if a in attrs},
                "t0": t0, "delta": delta, "k": k, "n_agents": int(hops.size), **fits})
     return out
 
 
-def propagation_study(sc: Scenario, seeds: Sequence[int],
-                      run: Callable[[Scenario], xr.Dataset]) -> xr.Dataset:
+class TurnRecorder:
+    """A run's recorder that measures the turn as the run goes (``measure_turn``'s result,
+    the same numbers, from ``finish``) and keeps only O(n): the positions and headings at
+    the first record at or after ``t0``, the running arrival times, amplitudes and
+    initiators (agents flagged by the ``informed`` diagnostic from ``t0`` on).
+
+    Parameters
+    ----------
+    t0 : float, s, the start of the turn; delta : float, rad, its angle Delta.
+    k : int, optional, the K-NN graph's K (default the run's ``law_k``).
+    """
+
+    def __init__(self, t0: float, delta: float, k: int | None = None) -> None:
+        self.t0, self.delta, self.k = float(t0), float(delta), k
+        self.level = abs(self.delta) / 2
+        self._reference: FloatArray | None = None
+        self._position: FloatArray | None = None
+        self._records = 0
+        self._last_time = math.nan
+
+    def record(self, slot: int, state: AgentState, controls: Controls) -> None:
+        """Take one record (``Recorder`` protocol): nothing is kept before ``t0``."""
+        self._last_time = float(state.time)
+        if state.time < self.t0 - 1e-9:
+            return
+        if "informed" not in controls.diagnostics:
+            raise ValueError("informed: the run has no informed agents (no [[informed]] "
+                             "table)")
+        tangent = np.asarray(state.frame[:, 0], dtype=float)
+        informed = np.asarray(controls.diagnostics["informed"].values, dtype=bool)
+        if self._reference is None:
+            self._reference = tangent.copy()
+            self._position = np.array(state.position, dtype=float)
+            self._time0 = self._prev_time = float(state.time)
+            angle = turned_angle(tangent[None], self._reference)[0]
+            self._arrival = np.where(angle >= self.level, 0.0, np.nan)
+            self._amplitude = angle
+            self._informed = informed.copy()
+            self._prev_angle = angle
+            self._records = 1
+            return
+        angle = turned_angle(tangent[None], self._reference)[0]
+        now = float(state.time)
+        new = np.nonzero(np.isnan(self._arrival) & (angle >= self.level))[0]
+        if new.size:
+            a0, a1 = self._prev_angle[new], angle[new]
+            frac = np.ones(new.size)
+            rising = a1 > a0
+            frac[rising] = (self.level - a0[rising]) / (a1[rising] - a0[rising])
+            self._arrival[new] = self._prev_time + frac * (now - self._prev_time) - self._time0
+        np.maximum(self._amplitude, angle, out=self._amplitude)
+        self._informed |= informed
+        self._prev_angle, self._prev_time = angle, now
+        self._records += 1
+
+    def finish(self, attrs: Any) -> xr.Dataset:
+        """``measure_turn``'s Dataset (``attrs``: the run's, for ``law_k`` and the names)."""
+        if self._records < 2 or self._position is None:
+            raise ValueError(f"t0: {self.t0:g} s is not before the end of the run "
+                             f"({self._last_time:g} s)")
+        initiators = np.nonzero(self._informed)[0]
+        return _measured(self._position, self._arrival, self._amplitude, initiators,
+                         self.t0, self.delta, attrs, self.k)
+
+    def finish_with(self, attrs: Any, extra: xr.Dataset) -> xr.Dataset:
+        """``finish``; the large engine's per-step traces (``extra``) are not needed."""
+        return self.finish(attrs)
+
+
+def propagation_study(sc: Scenario, seeds: Sequence[int], run: Callable[..., xr.Dataset],
+                      *, stream: bool = True) -> xr.Dataset:
     """Run the turn-propagation scenario ``sc`` once per seed with ``run`` (e.g.
-    ``biosteer.runs.run``) and measure each run (``measure_turn``).
+    ``biosteer.runs.run``) and measure each run (``measure_turn``). With ``stream`` (the
+    default) ``run`` is called as ``run(case, recorder=TurnRecorder(t0, delta))`` and
+    returns the measurement directly (no run is kept: any flock size); without it, as
+    ``run(case)``, and its result is measured.
 
     Returns a Dataset over ``(seed, agent)`` (``arrival_time``, ``hops``, ``distance``,
     ``amplitude``, ``initiator``), the per-seed fits ``alpha``, ``speed_hops``, ``speed``,
@@ -191,8 +294,11 @@ def propagation_study(sc: Scenario, seeds: Sequence[int],
     t0, delta = turn_of(sc)
     per_seed = []
     for seed in seeds:
-        ds = run(replace(sc, seed=int(seed)))
-        per_seed.append(measure_turn(ds, t0, delta))
+        case = replace(sc, seed=int(seed))
+        if stream:
+            per_seed.append(run(case, recorder=TurnRecorder(t0, delta)))
+        else:
+            per_seed.append(measure_turn(run(case), t0, delta))
     study = xr.concat(per_seed, dim=xr.DataArray(list(seeds), dims="seed", name="seed"),
                       combine_attrs="drop")
     attrs: dict[str, Any] = {"law": sc.law, "scenario_name": sc.name, "k": per_seed[0].attrs["k"],
@@ -226,16 +332,17 @@ def median_by_hop(study: xr.Dataset, name: str = "arrival_time"
         values = values - np.array([np.nanmedian(v[m]) for v, m in zip(values, init,
                                                                          strict=True)])[:, None]
     top = int(hops.max()) if hops.size else 0
+    by_hop: dict[int, list[float]] = {}
+    for v, hh in zip(values, hops, strict=True):
+        levels, order, start = _by_hop(hh)
+        for i, h in enumerate(levels):
+            x = v[order[start[i]:start[i + 1]]]
+            ok = np.isfinite(x)
+            if ok.any() and (not delays or ok.mean() >= REACHED):
+                by_hop.setdefault(int(h), []).append(float(np.median(x[ok])))
     hs, med, spread = [], [], []
     for h in range(1, top + 1):
-        per = []
-        for v, hh in zip(values, hops, strict=True):
-            at = hh == h
-            if not at.any():
-                continue
-            ok = np.isfinite(v[at])
-            if ok.any() and (not delays or ok.mean() >= REACHED):
-                per.append(np.median(v[at][ok]))
+        per = by_hop.get(h, [])
         if per and len(per) >= 0.5 * values.shape[0]:
             hs.append(h)
             med.append(float(np.median(per)))

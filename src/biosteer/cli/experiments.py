@@ -34,19 +34,24 @@ def scaled_overrides(table_size: float | None, n0: int, n: int | None) -> list[s
               help="Override a value of every scenario, e.g. --set law.k=3.")
 @click.option("--n", "n_agents", type=click.IntRange(min=10), default=None,
               help="Number of agents, at the scenario's density (the box grows as sqrt(n)).")
+@click.option("--engine", type=click.Choice(["exact", "large"]), default="exact",
+              show_default=True,
+              help="Where the runs are made: the exact engine, or the large-flock engine "
+                   "(numba; the same results to round-off, for 10^4-10^6 agents).")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path),
               default=Path("results") / "propagation", show_default=True,
               help="Folder for <scenario>.nc (per seed and agent: arrival_time, hops, "
                    "distance, amplitude) and propagation.png.")
 def propagation_cmd(scenarios: tuple[str, ...], seeds: int, overrides: tuple[str, ...],
-                    n_agents: int | None, out: Path) -> None:
+                    n_agents: int | None, engine: str, out: Path) -> None:
     """Measure how a turn travels through a flock (default: tva-turn-propagation and
     ism-turn-propagation).
 
     At t0 the initiators (the scenario's first [[informed]] table) turn by Delta; for every
     agent the time its heading has turned by Delta / 2, its hops from the initiators on the
     K-NN graph at t0 and its distance; the median delay per hop is fitted as t ~ hops^alpha
-    (1: linear, wave-like; 2: diffusive) and the speed (hops/s, m/s) by a line.
+    (1: linear, wave-like; 2: diffusive) and the speed (hops/s, m/s) by a line. The runs are
+    measured as they go (no trajectory is kept), so --engine large --n 100000 fits in memory.
     """
     from rich.table import Table
 
@@ -56,6 +61,12 @@ def propagation_cmd(scenarios: tuple[str, ...], seeds: int, overrides: tuple[str
     from biosteer.scenarios.spec import load_scenario, read_table
     from biosteer.units import LENGTH, to_si
     from biosteer.viz.propagation import save_propagation_figure
+
+    def one(case: Any, recorder: Any) -> Any:
+        # the large engine skips the group labels: the measurement does not use them
+        if engine == "large":
+            return run(case, engine="large", groups=False, recorder=recorder)
+        return run(case, recorder=recorder)
 
     names = scenarios or PROPAGATION
     out.mkdir(parents=True, exist_ok=True)
@@ -70,7 +81,7 @@ def propagation_cmd(scenarios: tuple[str, ...], seeds: int, overrides: tuple[str
                                                    n_agents)]
             sc = load_scenario(name, items)
             console.print(f"{sc.name}: {sc.n_agents} agents, {seeds} seeds ...")
-            study = propagation_study(sc, range(seeds), run)
+            study = propagation_study(sc, range(seeds), one)
         studies.append(study)
         save_result(study, out / f"{sc.name}.nc")
     table_out = Table(title="turn propagation (mean ± std over the seeds with a fit)")
