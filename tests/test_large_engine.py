@@ -68,6 +68,21 @@ def test_agrees_with_k_schedule_and_speed_profile() -> None:
     assert set(out["k_used"].values) == {1, 2, 3}
 
 
+def test_constant_speed_array_is_used_once_and_left_untouched() -> None:
+    """A constant per-agent speed is taken once and re-sorted with the state (the caller's
+    array is not permuted by the rebuilds), and the run is simulate's."""
+    initial = flock(60, 2, seed=8)
+    speed = np.linspace(0.04, 0.12, 60)
+    given = speed.copy()
+    params = TVAParams(k=3, mu=1.0)
+    ref = simulate(make_tva(params), initial, dt=0.04, steps=120, speed=speed, record_every=20)
+    out = run_large_tva(initial, params, dt=0.04, steps=120, speed=speed, record_every=20,
+                        list_size=4)
+    assert_agree(ref, out)
+    np.testing.assert_array_equal(speed, given)
+    np.testing.assert_array_equal(out["speed"].values[-1], given)
+
+
 def test_algorithm_1_fallback_matches() -> None:
     """Agent 0's two nearest move in opposite directions: their mean velocity vanishes and
     Algorithm 1 takes the third nearest."""

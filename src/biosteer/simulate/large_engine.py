@@ -20,7 +20,7 @@ from biosteer.laws.tva import TVAParams
 from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid
 from biosteer.neighbours.knn import check_k, knn
 from biosteer.neighbours.numba_cache import kernel_threads
-from biosteer.simulate.speed import SpeedFn, as_speed_fn
+from biosteer.simulate.speed import ConstantSpeed, SpeedFn, as_speed_fn
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -92,6 +92,10 @@ class LargeTVA:
         self.ids = np.arange(n, dtype=np.int32 if n < 2**31 else np.int64)
         self.speed = take(initial.speed)
         self.speed = self._speed_at(self.time)
+        if isinstance(self._speed_fn, ConstantSpeed):
+            # constant speeds are re-sorted with the state: no call and no gather a step
+            # (a million agents: 11 ms a step)
+            self._speed_fn = None
         self.curvature = np.zeros((n, self.dim - 1))
         self._arange: Any = np.arange(n, dtype=self.ids.dtype)
         self.k = params.k_at(self.time)
