@@ -19,6 +19,7 @@ from biosteer.analysis.propagation import TurnRecorder, measure_turn, turn_of
 from biosteer.cli import main
 from biosteer.config.errors import ConfigError
 from biosteer.geometry import AgentState, orthonormality_error, random_frames
+from biosteer.geometry.frames import frames_from_headings
 from biosteer.laws.informed import InformedSpec, choose_agents, with_informed
 from biosteer.laws.ism import ISMParams, make_ism
 from biosteer.laws.tva import TVAParams, make_tva
@@ -181,3 +182,29 @@ def test_refusals_name_the_key() -> None:
                       [np.array([12])])
     with pytest.raises(ValueError, match=r"^record_every: must be >= 1"):
         run_large_ism(initial, ISMParams(k=2), dt=0.04, steps=3, record_every=0)
+
+
+@pytest.mark.parametrize("law", ["tva", "ism"])
+def test_subnormal_curvatures_leave_the_state_finite(law: str) -> None:
+    # an aligned lattice with one heading off by 1e-322 rad: the neighbours' curvatures are
+    # subnormal, where the large step's half angle underflows (NaN without the guard)
+    grid = np.stack(np.meshgrid(np.arange(6.0), np.arange(5.0)), -1).reshape(-1, 2) * 0.3
+    heading = np.zeros(30)
+    heading[7] = 1e-322
+    initial = AgentState(grid, frames_from_headings(heading), np.full(30, 0.06))
+    later = [InformedSpec(agents=(0,), start=100.0)]
+    if law == "tva":
+        engine: LargeInformed | LargeISM = LargeInformed(
+            LargeTVA(initial, TVAParams(k=3), 0.04), later, [np.array([0])])
+        ref = simulate(make_tva(TVAParams(k=3)), initial, dt=0.04, steps=3, record_every=3)
+    else:
+        params = ISMParams(k=3, coupling=50.0, friction=0.0)
+        engine = LargeISM(initial, params, 0.04)
+        ref = simulate(make_ism(params), initial, dt=0.04, steps=3, record_every=3)
+    for _ in range(3):
+        engine.step()
+    engine.compute_controls(keep=True)
+    state, _ = engine.snapshot(groups=False)
+    np.testing.assert_allclose(state.position, ref["position"].values[-1], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(state.frame[:, 0], ref["tangent"].values[-1], rtol=0,
+                               atol=1e-15)

@@ -24,6 +24,7 @@ from biosteer.laws.base import Controls, Diagnostic
 from biosteer.laws.informed import InformedSpec, _turned
 from biosteer.simulate.large_engine import LargeTVA
 from biosteer.simulate.large_ism import LargeISM, turning_rates
+from biosteer.simulate.large_ism_kernels import TINY_CURVATURE
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -92,6 +93,8 @@ class LargeInformed:
         tva = self.tva
         time = tva.time
         curvature = tva.curvature
+        if self.engine is tva:  # TVA's kernel leaves subnormals (see the module docstring)
+            np.copyto(curvature, 0.0, where=np.abs(curvature) < TINY_CURVATURE)
         for i, (spec, idx) in enumerate(zip(self.specs, self.agents, strict=True)):
             if time < spec.start - 1e-9 or idx.size == 0:
                 continue
@@ -106,15 +109,22 @@ class LargeInformed:
             pull = pull / speed[:, None]
             rates = turning_rates(tva, slots)
             if spec.mode == "drive":
-                curvature[slots] = pull if rates is None else pull + rates / speed[:, None]
+                rows = pull if rates is None else pull + rates / speed[:, None]
             else:
-                curvature[slots] += spec.weight * pull
+                rows = curvature[slots] + spec.weight * pull
+            curvature[slots] = np.where(np.abs(rows) < TINY_CURVATURE, 0.0, rows)
             self.informed[idx] = True
         return summary
 
     def advance(self) -> None:
         """The engine's step."""
         self.engine.advance()
+
+    def step(self) -> dict[str, float]:
+        """``compute_controls`` then ``advance``; returns the summaries of the old state."""
+        summary = self.compute_controls()
+        self.advance()
+        return summary
 
     def snapshot(self, groups: bool = True, agents: IntArray | None = None
                  ) -> tuple[AgentState, Controls]:
