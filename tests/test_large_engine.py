@@ -240,13 +240,16 @@ def test_large_scenario_matches_run_scenario(tmp_path: Path) -> None:
         run_scenario(sc, engine="large", decimate=2)
 
 
+@pytest.mark.parametrize("offset", [0.0, 3e5])
 @pytest.mark.parametrize("d", [2, 3])
-def test_rescues_and_rebuilds_stay_exact(d: int) -> None:
+def test_rescues_and_rebuilds_stay_exact(d: int, offset: float) -> None:
     """Fast, barely aligning agents outrun their candidate lists: rows that cannot be proven
-    are rescued and the lists rebuilt, and every step's neighbours are still the reference's."""
+    are rescued and the lists rebuilt, and every step's neighbours are still the reference's.
+    Far from the origin too (the rebuild positions are kept in float32 about the flock's
+    centre, and the rounding is allowed for)."""
     rng = np.random.default_rng(d)
     n, k = 300, 5
-    initial = AgentState(rng.uniform(0, 8, (n, d)), random_frames(n, d, rng),
+    initial = AgentState(rng.uniform(0, 8, (n, d)) + offset, random_frames(n, d, rng),
                          rng.uniform(0.5, 1.5, n))
     engine = LargeTVA(initial, TVAParams(k=k, mu=0.05), 0.04, list_size=k + 2)
     unproven = 0.0

@@ -32,6 +32,9 @@ KD_RETRY = 16
 #: ns per agent-step; uniform flocks unchanged; 2D gains nothing, keeps ``CELL_SCALE``).
 #: Sparse grids (tight clusters far apart) keep ``CELL_SCALE``.
 CELL_SCALE_3D = 1.0
+#: the rebuild positions, kept only to measure how far agents strayed since: float32 (half
+#: the memory; the rounding, at most 2^-24 of a coordinate, is added to every allowance)
+REF_DTYPE = np.float32
 
 
 class LargeTVA:
@@ -100,9 +103,11 @@ class LargeTVA:
         self._arange: Any = np.arange(n, dtype=self.ids.dtype)
         self.k = params.k_at(self.time)
         self.lists = np.empty((0, 1), dtype=np.int32)
-        self.bound = np.empty((0, 2))
+        self.bound = np.empty((0, 2), dtype=np.float32)
         self.tier = 1
-        self.ref = np.empty((0, self.dim))
+        self.ref = np.empty((0, self.dim), dtype=np.float32)
+        self._ref_error = 0.0
+        self._centre = np.zeros(3)
         self.shift = np.zeros(3)
         self.dmax = 0.0
         self._ref_scale = 0.0
@@ -189,16 +194,25 @@ class LargeTVA:
         warm = self.lists if same else np.empty((0, m), dtype=np.int32)
         if not same:
             self.lists = np.empty((n, m), dtype=np.int32)
-        self.bound = np.empty((0, 2))
-        self.bound = np.empty((n, 2))
+        self.bound = np.empty((0, 2), dtype=np.float32)
+        self.bound = np.empty((n, 2), dtype=np.float32)
         self.tier = self._tier(k, m)
         spec = grid.spec
         lk.build_lists(self.position, self.ids, grid.cell_start, self._arange, grid.cell_key,
                        grid.table, spec.origin, spec.dims, spec.inv_h, spec.margin, warm,
                        self.lists, self.tier, self.bound, gk.n_chunks(n))
-        self.ref = np.empty((0, self.dim))
-        self.ref = self.position.copy()
-        self._ref_scale = float(np.abs(self.ref).max())
+        self.ref = np.empty((0, self.dim), dtype=np.float32)
+        self._ref_scale = float(np.abs(self.position).max())
+        # kept relative to the flock's centre, in float32: a coordinate is held to half an
+        # ulp, 2^-24 of its size, so |ref + centre - position| <= _ref_error, and every
+        # displacement measured from ref is widened by it
+        low, high = self.position.min(axis=0), self.position.max(axis=0)
+        self._centre = np.zeros(3)
+        self._centre[:self.dim] = 0.5 * (low + high)
+        self.ref = np.empty((n, self.dim), dtype=REF_DTYPE)
+        lk.centred(self.position, self._centre, self.ref)
+        half = float(np.max(0.5 * (high - low)))
+        self._ref_error = math.sqrt(self.dim) * 2.0**-24 * (half + 1e-12 * self._ref_scale)
         self.shift = np.zeros(3)
         self.dmax = 0.0
         self._rebuild_due = False
@@ -215,8 +229,8 @@ class LargeTVA:
         slot_of[ids] = self._arange
         self.lists = np.ascontiguousarray(slot_of[index[ids]])
         self.tier = self.lists.shape[1]
-        self.bound = np.full((n, 2), np.inf)
-        self.ref = self.position
+        self.bound = np.full((n, 2), np.inf, dtype=np.float32)
+        self.ref = np.empty((0, self.dim), dtype=np.float32)
         self.shift = np.zeros(3)
         self.dmax = 0.0
 
@@ -263,6 +277,8 @@ class LargeTVA:
         extra = np.empty(size, dtype=self.ids.dtype)
         chosen = np.empty((size, k), dtype=self.ids.dtype)
         slop = 1e-12 * (1.0 + self._ref_scale + float(np.abs(self.shift).max()) + self.dmax)
+        # own and dmax are measured from the float32 ref: each may be short by _ref_error
+        slop += 2.0 * self._ref_error
         normals = np.empty((0, d - 1))
         if self.noise > 0:
             if self._normals is None:
@@ -275,7 +291,7 @@ class LargeTVA:
         spec = grid.spec
         sums = lk.tva_controls(
             self.position, self.frame, self.speed, self.ids, self.lists, self.tier, self.bound,
-            self.ref,
+            self.ref, self._centre,
             self.shift, self.dmax, slop, k, float(self.params.mu),
             float(self.params.fallback_tol), grid.cell_start, self._arange, grid.cell_key,
             grid.table, spec.origin,
@@ -312,9 +328,10 @@ class LargeTVA:
 
         # any common shift keeps the bound valid; the mean drift keeps delta_max small
         shift = self.shift + self._drift * self.dt
-        ref = self.ref if not self._kd_tree else np.empty((0, self.dim))
+        ref = self.ref if not self._kd_tree else self.ref[:0]
         self.dmax = float(lk.exact_step_inplace(self.position, self.frame, self.speed,
-                                                self.curvature, self.dt, ref, shift,
+                                                self.curvature, self.dt, ref, self._centre,
+                                                shift,
                                                 gk.n_chunks(self.n)))
         self.shift = shift
         self.steps_done += 1

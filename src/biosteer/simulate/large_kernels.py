@@ -23,6 +23,9 @@ import numba as nb  # noqa: E402  (the cache folder must be set before numba is 
 #: columns of the per-chunk sums of ``tva_controls``: contrast, failed lists, fallbacks,
 #: tangents (3), velocities (3)
 N_SUMS = 9
+#: factor that makes float32 rounding (to nearest) of a non-negative bound land below it:
+#: ``float32(x (1 - 2^-23)) <= x (1 - 2^-23)(1 + 2^-24) < x``
+DOWN32 = 1.0 - 2.0**-23
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -63,10 +66,10 @@ def renumber(lists, order, inverse):
 def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, dims, inv_h,
                 margin, warm, lists, tier, bound, nchunk):
     """Candidate lists: the ``m`` nearest of every slot (``lists`` (n, m), written, sorted)
-    and ``bound`` (n, 2), the distances of the ``tier``-th and of the m-th (``inf`` when the
-    list holds everyone): every agent outside the first ``tier`` entries is at least
-    ``bound[i, 0]`` away, every agent outside the list at least ``bound[i, 1]``. ``warm``:
-    see ``knn_range``."""
+    and ``bound`` (n, 2) (float32 or float64), the distances of the ``tier``-th and of the
+    m-th, rounded down (``inf`` when the list holds everyone): every agent outside the
+    first ``tier`` entries is at least ``bound[i, 0]`` away, every agent outside the list
+    at least ``bound[i, 1]``. ``warm``: see ``knn_range``."""
     n, d = position.shape
     m = lists.shape[1]
     everyone = m >= n - 1
@@ -85,12 +88,13 @@ def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, 
                     dx = position[i, a] - position[j, a]
                     d2 += dx * dx
                 last = col == 1 or tier == m
-                bound[i, col] = math.inf if everyone and last else math.sqrt(d2)
+                # rounded down, so that a float32 ``bound`` still bounds (see ``DOWN32``)
+                bound[i, col] = math.inf if everyone and last else math.sqrt(d2) * DOWN32
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, shift, dmax, slop, k, mu,
-                 tol,
+def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, shift, dmax, slop,
+                 k, mu, tol,
                  cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin, curvature,
                  keep, rows, chosen,
                  theta, fallback, defined, extra, noise, sigma, nchunk):
@@ -104,10 +108,11 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, shift, dm
         by (distance, id) each step, the others only looked at when those do not suffice.
     bound : (n, 2) float, m: every agent outside the first ``tier`` entries (outside the
         list) was at least ``bound[i, 0]`` (``bound[i, 1]``) from ``i`` at the positions
-        ``ref`` (n, d) the lists were built on (see ``build_lists``).
-    shift : (3,) float, m, and dmax : float, m: ``|position_j - ref_j - shift| <= dmax`` for
-        all j, so an outsider is now farther than ``bound_i - delta_i - dmax``. slop : float,
-        m, absolute rounding allowance.
+        ``centre + ref`` (``ref`` (n, d), centre (3,)) the lists were built on (see
+        ``build_lists``).
+    shift : (3,) float, m, and dmax : float, m: ``|position_j - centre - ref_j - shift| <=
+        dmax`` for all j, so an outsider is now farther than ``bound_i - delta_i - dmax``.
+        slop : float, m, absolute rounding allowance.
     k : int, K; mu : float, 1/s; tol : float, Algorithm 1's relative tolerance.
     cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin : the grid of
         ``ref`` (dense or sparse, see ``biosteer.neighbours.grid_kernels``), searched for
@@ -155,9 +160,9 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, shift, dm
             proven = False
             own = 0.0
             if bound[i, 0] < math.inf:
-                e0 = x0 - ref[i, 0] - shift[0]
-                e1 = x1 - ref[i, 1] - shift[1]
-                e2 = x2 - ref[i, 2] - shift[2] if d == 3 else 0.0
+                e0 = x0 - centre[0] - ref[i, 0] - shift[0]
+                e1 = x1 - centre[1] - ref[i, 1] - shift[1]
+                e2 = x2 - centre[2] - ref[i, 2] - shift[2] if d == 3 else 0.0
                 own = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
             for stage in range(2):
                 lo = 0 if stage == 0 else tier
@@ -290,13 +295,14 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, shift, dm
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def exact_step_inplace(position, frame, speed, curvature, dt, ref, shift, nchunk):
+def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift, nchunk):
     """``biosteer.geometry.exact_step`` for every slot, updating ``position`` and ``frame`` in
     place. ``cos a``, ``sinc a`` and ``(1 - cos a) / a^2`` come from the half angle (one sine,
     one cosine), equal to ``exact_step``'s values to round-off.
 
-    Returns ``max_j |position_j - ref_j - shift|`` after the step (m; 0 when ``ref`` is
-    empty): how far the agents strayed from the reference positions moved by ``shift``.
+    Returns ``max_j |position_j - centre - ref_j - shift|`` after the step (m; 0 when ``ref``
+    is empty): how far the agents strayed from the reference positions moved by ``shift``
+    (``ref`` is kept relative to ``centre`` (3,), see ``centred``).
     """
     n, d = position.shape
     nchunk = max(min(n, nchunk), 1)
@@ -341,10 +347,20 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, shift, nchunk
             if track:
                 sq = 0.0
                 for b in range(d):
-                    e = position[i, b] - ref[i, b] - shift[b]
+                    e = position[i, b] - centre[b] - ref[i, b] - shift[b]
                     sq += e * e
                 far[chunk] = max(far[chunk], sq)
     return math.sqrt(far.max())
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def centred(position, centre, out):
+    """``out = position - centre``, subtracted in float64 and stored in ``out``'s dtype
+    (float32: no float64 temporary of the whole flock)."""
+    n, d = position.shape
+    for i in nb.prange(n):
+        for a in range(d):
+            out[i, a] = position[i, a] - centre[a]
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
