@@ -401,6 +401,14 @@ def gather_rows(values, ids, out):
     """``out[s] = values[ids[s]]``: agent-order rows (n, w) into slot order. A pass of its
     own: the same random reads inside ``tva_controls`` cost ten times more."""
     n, w = out.shape
+    if w == 1:
+        # one column (2D): a loop without the inner one runs twice as fast (1.3 vs 2.3 ms
+        # for 10^6 agents)
+        flat_out = out.reshape(n)
+        flat_values = values.reshape(values.shape[0])
+        for s in nb.prange(n):
+            flat_out[s] = flat_values[ids[s]]
+        return
     for s in nb.prange(n):
         for b in range(w):
             out[s, b] = values[ids[s], b]
