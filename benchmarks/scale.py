@@ -7,7 +7,8 @@ Usage::
     python benchmarks/scale.py --layout clusters
     python benchmarks/scale.py --case 1000000 2 7   # one case, as JSON
     python benchmarks/scale.py --huge 1e8           # 10^8 agents streamed to Zarr: peak RSS
-    python benchmarks/scale.py --sizes 1e6 --ks 7 --with-huge 1e8   # every figure of issue 14
+    python benchmarks/scale.py --sizes 1e6 --ks 7 --with-huge 1e8   # the table and 10^8
+    python benchmarks/scale.py --all      # every figure of issue 14 and its target, one run
 
 Every case runs in its own subprocess, so that its peak memory is its own: ``peak B/agent`` is the
 peak of the memory allocated while the engine is created and stepped (tracemalloc, which sees
@@ -21,7 +22,9 @@ dt = 0.04 s. The reference step is ``knn`` (cKDTree, all cores) for K + 1 neighb
 mean direction, the TVA curvature and ``exact_step`` in numpy. ``groups ns`` is the labelling of the
 communication groups of one recorded step (union-find over the K-NN edges) per agent; ``noise``
 the extra cost of a step with ``[noise] rotational_diffusion`` (steps with and without noise
-interleaved); ``load`` the 1-minute load average at the end of the case.
+interleaved); ``load`` the 1-minute load average at the end of the case. ``--all`` runs n = 10^6,
+K = 7 in 2D and 3D, uniform and clustered, then the README's million-agent command (wall time,
+kernels cached) and the 10^8 case, and prints each figure beside its target.
 This is a benchmark, not a test: it prints figures and asserts nothing.
 """
 
@@ -189,6 +192,95 @@ def run_huge(n: int, steps: int, decimate: int) -> dict:
             "load": os.getloadavg()[0]}
 
 
+def run_subprocess_case(n: int, d: int, k: int, layout: str) -> dict | None:
+    out = subprocess.run([sys.executable, __file__, "--layout", layout, "--case", str(n), str(d),
+                          str(k)], capture_output=True, text=True, check=False)
+    if out.returncode != 0:
+        print(f"{n:>9} {d:>2} {k:>2} {layout} failed: {out.stderr.strip()[-300:]}", flush=True)
+        return None
+    result: dict = json.loads(out.stdout.strip().splitlines()[-1])
+    return result
+
+
+def end_to_end() -> dict:
+    """The README's million-agent command, timed as a user runs it (kernels cached)."""
+    import tempfile
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    with tempfile.TemporaryDirectory() as folder:
+        command = [sys.executable, "-c", "from biosteer.cli import main; main()", "run",
+                   os.path.join(root, "examples", "large", "million.toml"), "--engine", "large",
+                   "--store", os.path.join(folder, "million.zarr"), "--decimate", "1000"]
+        t0 = time.perf_counter()
+        c0 = os.times()
+        out = subprocess.run(command, capture_output=True, text=True, check=False)
+        c1 = os.times()
+        wall = time.perf_counter() - t0
+    cpu = (c1.children_user - c0.children_user) + (c1.children_system - c0.children_system)
+    return {"wall_s": wall, "cpu_s": cpu, "ok": out.returncode == 0,
+            "compiled": "compiling" in out.stderr, "error": out.stderr.strip()[-300:],
+            "load": os.getloadavg()[0]}
+
+
+def run_all() -> None:
+    """Every figure of issue 14 beside its target, in one run."""
+    import numba
+
+    print(f"threads={numba.config.NUMBA_NUM_THREADS}, cpus={os.cpu_count()}, "
+          f"load at start {os.getloadavg()[0]:.2f}", flush=True)
+    cases: dict[tuple[str, int], dict] = {}
+    for layout in ("uniform", "clusters"):
+        for d in (2, 3):
+            r = run_subprocess_case(1_000_000, d, 7, layout)
+            if r is not None:
+                cases[layout, d] = r
+                print(f"{layout:>8} d={d}: {r['engine_ns']:.1f} ns per agent-step "
+                      f"({r['engine_cpu_ns']:.1f} CPU), reference {r['ref_ns']:.0f} ns, "
+                      f"{r['ref_ns'] / r['engine_ns']:.1f}x, {r['peak_bytes_per_agent']:.0f} "
+                      f"B/agent, groups {r['groups_ns_per_agent'] * r['n'] * 1e-6:.0f} ms, noise "
+                      f"+{100 * r['noise_overhead']:.1f}%, rebuilds {r['rebuilds']}, "
+                      f"load {r['load']:.2f}", flush=True)
+    e2e = end_to_end()
+    print(f"README million run: {e2e['wall_s']:.1f} s wall, {e2e['cpu_s']:.1f} s CPU, "
+          f"load {e2e['load']:.2f}" + ("" if e2e["ok"] else f" FAILED: {e2e['error']}"),
+          flush=True)
+    out = subprocess.run([sys.executable, __file__, "--huge", "1e8"], capture_output=True,
+                         text=True, check=False)
+    huge = json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else None
+    print("huge:", json.dumps(huge) if huge else out.stderr.strip()[-300:], flush=True)
+    rows: list[tuple[str, str, str, bool | None]] = []
+
+    def add(name: str, value: float | None, fmt: str, target: float, below: bool = True
+            ) -> None:
+        if value is None:
+            rows.append((name, "not measured", f"{'<=' if below else '>='} {target:g}", None))
+            return
+        met = value <= target if below else value >= target
+        rows.append((name, format(value, fmt), f"{'<=' if below else '>='} {target:g}", met))
+
+    for d, ns_target, ratio_target, mem_target in ((2, 35, 110, 120), (3, 70, 75, 160)):
+        u = cases.get(("uniform", d))
+        c = cases.get(("clusters", d))
+        add(f"{d}D ns per agent-step", u["engine_ns"] if u else None, ".1f", ns_target)
+        add(f"{d}D ratio to the reference", u["ref_ns"] / u["engine_ns"] if u else None, ".1f",
+            ratio_target, below=False)
+        add(f"{d}D peak B per agent", u["peak_bytes_per_agent"] if u else None, ".0f",
+            mem_target)
+        add(f"{d}D clustered / uniform", c["engine_ns"] / u["engine_ns"] if u and c else None,
+            ".2f", 1.3)
+        add(f"{d}D noise overhead %", 100 * u["noise_overhead"] if u else None, ".1f", 15)
+    u2 = cases.get(("uniform", 2))
+    groups_ms = u2["groups_ns_per_agent"] * u2["n"] * 1e-6 if u2 else None
+    add("groups of 10^6, ms per record", groups_ms, ".0f", 100)
+    add("README million run, s wall", e2e["wall_s"] if e2e["ok"] else None, ".1f", 20)
+    add("10^8 agents, peak RSS GiB", huge["peak_rss_gib"] if huge else None, ".2f", 20)
+    print(f"\n{'figure':<34} {'measured':>12} {'target':>10}  met")
+    for name, value, target, met in rows:
+        verdict = "-" if met is None else "yes" if met else "no"
+        print(f"{name:<34} {value:>12} {target:>10}  {verdict}")
+    print(f"load at end {os.getloadavg()[0]:.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="n = 1e3 and 1e4 only")
@@ -202,7 +294,12 @@ def main() -> None:
     parser.add_argument("--ks", type=int, nargs="+", default=[3, 7], metavar="K")
     parser.add_argument("--with-huge", type=float, metavar="N",
                         help="after the table, the streaming case of N agents (see --huge)")
+    parser.add_argument("--all", action="store_true",
+                        help="every figure of issue 14 beside its target (about 15 minutes)")
     args = parser.parse_args()
+    if args.all:
+        run_all()
+        return
     if args.huge:
         print(json.dumps(run_huge(int(args.huge), 10, 1000)))
         return
