@@ -133,7 +133,8 @@ def bin_sparse(position: FloatArray, spec: GridSpec
     -------
     cell_start : (n_occ + 1,) int, occupied cell ``o`` holds
         ``cell_items[cell_start[o]:cell_start[o+1]]``.
-    cell_items : (n,) int, agent slots, in cell order (increasing slot within a cell).
+    cell_items : (n,) int (int32 below 2^31 agents), agent slots, in cell order (increasing
+        slot within a cell).
     cell_key : (n_occ,) int, increasing linear keys of the occupied cells.
     table : (T,) int (int32 below 2^31 agents), hash table key -> occupied cell (-1 empty),
         T a power of two >= 2 n_occ.
@@ -156,7 +157,7 @@ def bin_sparse(position: FloatArray, spec: GridSpec
     rank[by_key] = np.arange(nocc, dtype=np.int64)
     del by_key
     cell_start = np.empty(nocc + 1, dtype=np.int64)
-    cell_items = np.empty(n, dtype=np.int64)
+    cell_items = np.empty(n, dtype=small)
     seen = gk.sort_cells(cell_of, rank, cell_start, cell_items)
     del cell_of, rank
     table = np.empty(1 << max(2 * nocc - 1, 3).bit_length(), dtype=small)
@@ -170,14 +171,17 @@ def bin_flock(position: FloatArray, spec: GridSpec) -> tuple[IntArray, IntArray,
     Returns
     -------
     cell_start : (n_cells + 1,) int, cell ``c`` holds ``cell_items[cell_start[c]:cell_start[c+1]]``.
-    cell_items : (n,) int, agent slots, in cell order (increasing slot within a cell).
+    cell_items : (n,) int (int32 below 2^31 agents), agent slots, in cell order (increasing
+        slot within a cell).
     occupancy : float, mean over agents of the number of agents in their cell.
     """
     from biosteer.neighbours import grid_kernels as gk
 
     n = position.shape[0]
     cell_start = np.empty(spec.n_cells + 1, dtype=np.int64)
-    cell_items = np.empty(n, dtype=np.int64)
+    # agent slots fit int32 below 2^31 agents: 4 B less per agent while the flock is binned
+    small: type[np.integer[Any]] = np.int32 if n < 2**31 else np.int64
+    cell_items: Any = np.empty(n, dtype=small)
     seen = gk.bin_agents(position, spec.origin, spec.inv_h, spec.dims, cell_start, cell_items,
                          np.empty(n, dtype=np.int32 if spec.n_cells < 2**31 else np.int64))
     return cell_start, cell_items, float(seen) / max(n, 1)
