@@ -192,9 +192,13 @@ def run_huge(n: int, steps: int, decimate: int) -> dict:
             "load": os.getloadavg()[0]}
 
 
-def run_subprocess_case(n: int, d: int, k: int, layout: str) -> dict | None:
+def run_subprocess_case(n: int, d: int, k: int, layout: str, threads: int | None = None
+                        ) -> dict | None:
+    env = dict(os.environ)
+    if threads is not None:
+        env["NUMBA_NUM_THREADS"] = str(threads)
     out = subprocess.run([sys.executable, __file__, "--layout", layout, "--case", str(n), str(d),
-                          str(k)], capture_output=True, text=True, check=False)
+                          str(k)], capture_output=True, text=True, check=False, env=env)
     if out.returncode != 0:
         print(f"{n:>9} {d:>2} {k:>2} {layout} failed: {out.stderr.strip()[-300:]}", flush=True)
         return None
@@ -240,6 +244,17 @@ def run_all() -> None:
                       f"B/agent, groups {r['groups_ns_per_agent'] * r['n'] * 1e-6:.0f} ms, noise "
                       f"+{100 * r['noise_overhead']:.1f}%, rebuilds {r['rebuilds']}, "
                       f"load {r['load']:.2f}", flush=True)
+    # how the step scales with threads: the same cases on one thread
+    for d in (2, 3):
+        one = run_subprocess_case(1_000_000, d, 7, "uniform", threads=1)
+        both = cases.get(("uniform", d))
+        if one is not None and both is not None:
+            threads = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]
+            print(f"threads d={d}: {one['engine_ns']:.1f} ns on 1 thread, "
+                  f"{both['engine_ns']:.1f} on {threads}: "
+                  f"{one['engine_ns'] / both['engine_ns']:.2f}x (reference "
+                  f"{one['ref_ns']:.0f} ns, its own threads), load {one['load']:.2f}",
+                  flush=True)
     e2e = end_to_end()
     print(f"README million run: {e2e['wall_s']:.1f} s wall, {e2e['cpu_s']:.1f} s CPU, "
           f"load {e2e['load']:.2f}" + ("" if e2e["ok"] else f" FAILED: {e2e['error']}"),
