@@ -208,3 +208,15 @@ def test_subnormal_curvatures_leave_the_state_finite(law: str) -> None:
     np.testing.assert_allclose(state.position, ref["position"].values[-1], rtol=0, atol=1e-15)
     np.testing.assert_allclose(state.frame[:, 0], ref["tangent"].values[-1], rtol=0,
                                atol=1e-15)
+
+
+def test_ism_streams_to_a_decimated_zarr_store(tmp_path) -> None:
+    sc = load_scenario("ism-turn-propagation", [*SMALL, 'duration="4 s"',
+                                                "law.temperature=0.01"])
+    full = run(sc, engine="large")
+    stored = run(sc, engine="large", store=tmp_path / "s.zarr", decimate=3)
+    for name in ("position", "spin", "contrast", "neighbours", "informed", "curvature"):
+        np.testing.assert_array_equal(stored[name].values, full[name].values[:, ::3],
+                                      err_msg=name)
+    np.testing.assert_array_equal(stored["flock_contrast_per_step"].values,
+                                  full["flock_contrast_per_step"].values)
