@@ -141,6 +141,7 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
     nchunk = max(min(n, nchunk), 1)
     per = (n + nchunk - 1) // nchunk
     sums = np.zeros((nchunk, N_SUMS))
+    head = lists[:, :kq]
     for ch in nb.prange(nchunk):
         i0 = ch * per
         i1 = min(n, i0 + per)
@@ -211,7 +212,9 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
                     break
             if not proven:
                 n_unproven += 1.0
-                knn_range(i, i + 1, kq, lists, position, ids, cell_start, cell_items, cell_key,
+                # the first K + 1 of the list, sorted by their distance now, bound the search
+                # (the whole list's farthest would search twice the area)
+                knn_range(i, i + 1, kq, head, position, ids, cell_start, cell_items, cell_key,
                           table, origin, dims, inv_h, margin, shift, dmax + slop, wide, no_key,
                           i)
                 for t in range(kq):
