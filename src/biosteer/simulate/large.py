@@ -84,7 +84,7 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     if ism:
         from biosteer.simulate import large_ism_kernels as ik
 
-        kernels += [ik.ism_controls]
+        kernels += [ik.ism_controls, ik.scatter_ism]
     cold = cached(kernels) is False
     if cold and notify is not None:
         notify("compiling the large engine's kernels (first run only; numba caches them) ...")

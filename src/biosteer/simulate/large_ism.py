@@ -189,30 +189,44 @@ class LargeISM:
         """
         if not self._kept:
             raise RuntimeError("snapshot: call compute_controls first")
-        state, tva_controls = self.tva.snapshot(groups=False, agents=agents)
-        k = self.params.k
-        used: Any = tva_controls.diagnostics["neighbours"].values
-        neighbours = np.ascontiguousarray(used[:, :k])
-        ids = self.tva.ids
         if agents is None:
-            spin = np.empty_like(self._held)
-            spin[ids] = self._held
-            theta = np.empty_like(self._theta)
-            theta[ids] = self._theta
+            state, curvature, neighbours, spin, theta = self._scatter()
         else:
+            state, tva_controls = self.tva.snapshot(groups=False, agents=agents)
+            curvature = tva_controls.curvature
+            used: Any = tva_controls.diagnostics["neighbours"].values
+            neighbours = used[:, :self.params.k].astype(np.int64)
             slot_of = np.empty(self.n, dtype=np.int64)
-            slot_of[ids] = np.arange(self.n)
+            slot_of[self.tva.ids] = np.arange(self.n)
             slots = slot_of[np.asarray(agents, dtype=np.int64)]
             spin, theta = self._held[slots], self._theta[slots]
         spec = ISM_DIAGNOSTICS
         diagnostics = {
             "spin": Diagnostic(("agent", "spin_axis"), spin, spec[0].attrs()),
-            "neighbours": Diagnostic(("agent", "k"), neighbours.astype(np.int64),
-                                     spec[1].attrs()),
+            "neighbours": Diagnostic(("agent", "k"), neighbours, spec[1].attrs()),
             "contrast": Diagnostic(("agent",), theta, spec[2].attrs()),
             "flock_contrast": Diagnostic((), self._summary["flock_contrast"], spec[3].attrs()),
         }
-        return state, Controls(tva_controls.curvature, diagnostics)
+        return state, Controls(curvature, diagnostics)
+
+    def _scatter(self) -> tuple[AgentState, FloatArray, Any, FloatArray, FloatArray]:
+        """The whole flock in agent order, in one parallel pass (a snapshot a step is a
+        third of a propagation run otherwise)."""
+        from biosteer.simulate import large_ism_kernels as ik
+
+        tva, n = self.tva, self.n
+        position = np.empty_like(tva.position)
+        frame = np.empty_like(tva.frame)
+        speed = np.empty(n)
+        curvature = np.empty_like(tva.curvature)
+        neighbours = np.empty((n, self.params.k), dtype=np.int64)
+        spin = np.empty_like(self._held)
+        theta = np.empty(n)
+        with kernel_threads(n):
+            ik.scatter_ism(tva.ids, tva.position, tva.frame, tva.speed, tva.curvature,
+                           tva._diag["chosen"], self._held, self._theta, position, frame,
+                           speed, curvature, neighbours, spin, theta)
+        return AgentState(position, frame, speed, self.time), curvature, neighbours, spin, theta
 
 
 def turning_rates(engine: LargeTVA, slots: Any) -> FloatArray | None:

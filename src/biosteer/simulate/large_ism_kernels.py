@@ -93,3 +93,26 @@ def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, 
             acc += theta[i]
         sums[ch] = acc
     return sums
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def scatter_ism(ids, position, frame, speed, curvature, chosen, held, theta, out_position,
+                out_frame, out_speed, out_curvature, out_neighbours, out_spin, out_theta):
+    """The state and the ISM's diagnostics of every slot written at its agent index
+    ``ids[s]`` in one pass: ``out_neighbours`` (n, K) int64 gets the agent indices of
+    ``chosen`` (slots); the other ``out_*`` arrays have the shapes of their inputs."""
+    n, d = position.shape
+    k = chosen.shape[1]
+    for s in nb.prange(n):
+        a = ids[s]
+        for b in range(d):
+            out_position[a, b] = position[s, b]
+            for c in range(d):
+                out_frame[a, b, c] = frame[s, b, c]
+        for b in range(d - 1):
+            out_curvature[a, b] = curvature[s, b]
+            out_spin[a, b] = held[s, b]
+        out_speed[a] = speed[s]
+        out_theta[a] = theta[s]
+        for t in range(k):
+            out_neighbours[a, t] = ids[chosen[s, t]]
