@@ -45,7 +45,9 @@ class LargeTVA:
     the state is re-sorted into the cells of the grid. Each step re-ranks the lists by the new
     distances; a list is trusted only while its (K+1)-th distance is below ``bound_i - delta_i -
     delta_max``, where ``delta_j`` is how far agent j strayed from its rebuild position moved with
-    the flock's mean drift: then no outsider can be nearer. A row that cannot be proven is searched
+    the flock's mean drift: then no outsider can be nearer (the rebuild positions are kept in
+    float32 about the flock's centre and the bounds rounded down to float32; the rounding is
+    added to every allowance). A row that cannot be proven is searched
     exactly on the rebuild grid (a rescue); the lists are rebuilt when one step needs rescues for
     1/32 of the rows or the rescues since the last rebuild reach n/2. Clustered flocks use a sparse
     grid (see ``biosteer.neighbours.grid``); a flock too crowded even for it uses the KD-tree.
