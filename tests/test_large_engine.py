@@ -83,6 +83,23 @@ def test_constant_speed_array_is_used_once_and_left_untouched() -> None:
     np.testing.assert_array_equal(out["speed"].values[-1], given)
 
 
+def test_subnormal_turn_is_a_straight_step() -> None:
+    """A turning angle so small that its half underflows to 0 (the smallest subnormal) is a
+    straight step, not 0 / 0 (a 10^5-agent run went NaN at step 205 and hung the rebuild)."""
+    from biosteer.simulate import large_kernels as lk
+
+    for d in (2, 3):
+        position = np.zeros((1, d))
+        frame = np.eye(d)[None].copy()
+        curvature = np.full((1, d - 1), 5e-324)
+        far = lk.exact_step_inplace(position, frame, np.ones(1), curvature, 1.0,
+                                    np.zeros((0, d), dtype=np.float32), np.zeros(3),
+                                    np.zeros(3), 1)
+        assert np.isfinite(far)
+        np.testing.assert_allclose(position[0], np.eye(d)[0], atol=1e-15)
+        np.testing.assert_allclose(frame[0], np.eye(d), atol=1e-15)
+
+
 def test_algorithm_1_fallback_matches() -> None:
     """Agent 0's two nearest move in opposite directions: their mean velocity vanishes and
     Algorithm 1 takes the third nearest."""

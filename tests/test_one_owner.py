@@ -99,9 +99,10 @@ def test_a_lab_law_resolves_its_parameters_from_the_robots_first_state():
 
 
 def test_what_an_engine_cannot_honour_is_refused_not_ignored():
-    informed = load_scenario("tva-informed-leaders", ["duration=1.0"])
-    with pytest.raises(ConfigError, match=r"^informed: the large engine has no informed"):
-        plan_run(informed, engine="large")
+    # the large engine runs TVA and the ISM (informed agents included), not the MMC
+    mmc = load_scenario("mmc-pure", ["duration=1.0"])
+    with pytest.raises(ConfigError, match=r"^law\.name: the large engine runs the TVA law"):
+        plan_run(mmc, engine="large")
     ism = load_scenario("ism-turn-propagation", ["duration=1.0", "n_agents=6", "law.k=3",
                                                   "testbed.predator.enabled=true",
                                                   "testbed.predator.mode=\"pursue\"",

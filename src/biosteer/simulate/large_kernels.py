@@ -319,9 +319,11 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift
             v = curvature[i, 1] if d == 3 else 0.0
             a = math.sqrt(u * u + v * v) * length if d == 3 else u * length
             # one sine and one cosine of the half angle give cos a, sinc a and f(a)
-            sh = math.sin(0.5 * a)
-            ch = math.cos(0.5 * a)
-            half = sh / (0.5 * a) if a != 0.0 else 1.0
+            ha = 0.5 * a
+            sh = math.sin(ha)
+            ch = math.cos(ha)
+            # ha, not a: half the smallest subnormal angle is 0, and 0 / 0 would be NaN
+            half = sh / ha if ha != 0.0 else 1.0
             c = 1.0 - 2.0 * sh * sh
             ls = length * half * ch
             lf = length * length * 0.5 * half * half
