@@ -414,6 +414,13 @@ def gather_rows(values, ids, out):
         for s in nb.prange(n):
             flat_out[s] = flat_values[ids[s]]
         return
+    if w == 2:
+        # two columns (3D), unrolled for the same reason
+        for s in nb.prange(n):
+            src = ids[s]
+            out[s, 0] = values[src, 0]
+            out[s, 1] = values[src, 1]
+        return
     for s in nb.prange(n):
         for b in range(w):
             out[s, b] = values[ids[s], b]
