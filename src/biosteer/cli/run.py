@@ -48,8 +48,8 @@ def default_folder(name: str, store: Path | None) -> Path:
                    "Default: the scenario's [testbed] backend if it has one, else ideal.")
 @click.option("--engine", type=click.Choice(["exact", "large"]), default="exact",
               show_default=True,
-              help="large: the numba grid engine for big TVA flocks (same results to round-off); "
-                   "always ideal agents, even for a scenario with a [testbed] table.")
+              help="large: the numba grid engine for big TVA and ISM flocks (same results to "
+                   "round-off); always ideal agents, even for a scenario with a [testbed] table.")
 @click.option("--store", type=click.Path(path_type=Path), default=None,
               help="With --engine large: stream the history to this Zarr store instead of "
                    "OUT/result.nc.")
@@ -58,7 +58,7 @@ def default_folder(name: str, store: Path | None) -> Path:
                    "stay per step for the whole flock).")
 @click.option("--no-groups", is_flag=True,
               help="With --engine large: skip labelling communication groups at each recorded "
-                   "step (for 1e6 agents ~1.5 s per record); no group / n_groups then.")
+                   "step (for 1e6 agents 75-95 ms per record); no group / n_groups then.")
 def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figures: bool,
             view: bool, rrd: Path | None, backend: str | None, engine: str,
             store: Path | None, decimate: int, no_groups: bool) -> None:
