@@ -413,10 +413,16 @@ def biosteer_version() -> str:
 
 def _collect(future: Any, batch: Sequence[int], writer: _Writer,
              timeout: float | None = None) -> None:
-    if future.status == "finished":
+    # "lost": the batch had finished on a worker that died before its result was fetched;
+    # the scheduler computes it again while this client holds the future, so wait for it
+    if future.status in ("finished", "lost"):
         try:
             results = future.result(timeout=timeout)
         except TimeoutError:
+            return
+        except Exception as err:  # the recomputation failed: the task's own error
+            writer.failure(batch, err)
+            future.release()
             return
         writer.results(results)
     elif future.status == "error":
