@@ -29,6 +29,7 @@ from biosteer.simulate import simulate
 from biosteer.simulate.large import LargeISM, LargeTVA, run_large_ism, run_large_tva
 from biosteer.simulate.large_informed import LargeInformed
 from biosteer.simulate.noise import with_turning_noise
+from test_large_engine import assert_agree
 
 SMALL = ["n_agents=100", 'initial.size="5 m"', 'duration="8 s"']
 
@@ -37,19 +38,6 @@ def flock(n: int, d: int, seed: int, size: float = 3.0) -> AgentState:
     rng = np.random.default_rng(seed)
     return AgentState(rng.uniform(0, size, (n, d)), random_frames(n, d, rng),
                       rng.uniform(0.05, 0.1, n))
-
-
-def assert_agree(ref: xr.Dataset, out: xr.Dataset, atol: float) -> None:
-    """Every variable of ``ref`` is in ``out``: floats to ``atol``, the rest exactly."""
-    np.testing.assert_array_equal(ref["time"].values, out["time"].values)
-    for name, var in ref.data_vars.items():
-        assert name in out, name
-        x, y = var.values, out[name].values
-        assert x.shape == y.shape, name
-        if x.dtype.kind == "f":
-            np.testing.assert_allclose(y, x, rtol=0, atol=atol, err_msg=name)
-        else:
-            np.testing.assert_array_equal(y, x, err_msg=name)
 
 
 @pytest.mark.parametrize("d", [2, 3])
