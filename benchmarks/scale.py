@@ -339,13 +339,9 @@ def main() -> None:
     for d in (2, 3):
         for k in args.ks:
             for n in sizes:
-                out = subprocess.run(
-                    [sys.executable, __file__, "--layout", args.layout, "--case", str(n),
-                     str(d), str(k)], capture_output=True, text=True, check=False)
-                if out.returncode != 0:
-                    print(f"{n:>9} {d:>2} {k:>2} failed: {out.stderr.strip()[-300:]}")
+                r = run_subprocess_case(n, d, k, args.layout)
+                if r is None:
                     continue
-                r = json.loads(out.stdout.strip().splitlines()[-1])
                 print(f"{n:>9} {d:>2} {k:>2} {r['engine_ns']:>10.1f} {r['engine_cpu_ns']:>7.1f} "
                       f"{r['first_step_ns']:>9.0f} {r['ref_ns']:>11.1f} "
                       f"{r['ref_ns'] / r['engine_ns']:>6.1f} {r['peak_bytes_per_agent']:>13.0f} "
