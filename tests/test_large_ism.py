@@ -175,7 +175,7 @@ def test_refusals_name_the_key() -> None:
 @pytest.mark.parametrize("law", ["tva", "ism"])
 def test_subnormal_curvatures_leave_the_state_finite(law: str) -> None:
     # an aligned lattice with one heading off by 1e-322 rad: the neighbours' curvatures are
-    # subnormal, where the large step's half angle underflows (NaN without the guard)
+    # subnormal, where half the large step's angle underflows (NaN before the step tested it)
     grid = np.stack(np.meshgrid(np.arange(6.0), np.arange(5.0)), -1).reshape(-1, 2) * 0.3
     heading = np.zeros(30)
     heading[7] = 1e-322

@@ -24,7 +24,6 @@ from biosteer.laws.base import Controls, Diagnostic
 from biosteer.laws.informed import InformedSpec, _turned
 from biosteer.simulate.large_engine import LargeTVA
 from biosteer.simulate.large_ism import LargeISM, turning_rates
-from biosteer.simulate.large_ism_kernels import TINY_CURVATURE
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -93,8 +92,6 @@ class LargeInformed:
         tva = self.tva
         time = tva.time
         curvature = tva.curvature
-        if self.engine is tva:  # TVA's kernel leaves subnormals (see the module docstring)
-            np.copyto(curvature, 0.0, where=np.abs(curvature) < TINY_CURVATURE)
         for i, (spec, idx) in enumerate(zip(self.specs, self.agents, strict=True)):
             if time < spec.start - 1e-9 or idx.size == 0:
                 continue
@@ -112,7 +109,7 @@ class LargeInformed:
                 rows = pull if rates is None else pull + rates / speed[:, None]
             else:
                 rows = curvature[slots] + spec.weight * pull
-            curvature[slots] = np.where(np.abs(rows) < TINY_CURVATURE, 0.0, rows)
+            curvature[slots] = rows
             self.informed[idx] = True
         return summary
 

@@ -18,12 +18,6 @@ configure_cache()
 
 import numba as nb  # noqa: E402  (the cache folder must be set before numba is imported)
 
-#: curvatures below this (1/m) are written as 0: ``large_kernels.exact_step_inplace`` divides
-#: by half the turn angle, which underflows to 0 for a subnormal curvature (a NaN state); a
-#: turn of under 1e-300 rad per step is none (the exact engine's step is the same to
-#: round-off)
-TINY_CURVATURE = 1e-300
-
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, psi, dt,
@@ -83,7 +77,7 @@ def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, 
                 c = mean / (inertia * speed[i])
                 if turned:
                     c = c + (sigma * turning[i, b]) / speed[i]
-                curvature[i, b] = c if abs(c) >= TINY_CURVATURE else 0.0
+                curvature[i, b] = c
             norm = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
             scale = norm if norm > 0 else 1.0
             dot = frame[i, 0, 0] * (s0 / scale) + frame[i, 0, 1] * (s1 / scale)
