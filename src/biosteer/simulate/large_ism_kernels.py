@@ -18,6 +18,8 @@ configure_cache()
 
 import numba as nb  # noqa: E402  (the cache folder must be set before numba is imported)
 
+from biosteer.simulate.large_kernels import scatter_state_row  # noqa: E402
+
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, psi, dt,
@@ -99,14 +101,10 @@ def scatter_ism(ids, position, frame, speed, curvature, chosen, held, theta, out
     k = chosen.shape[1]
     for s in nb.prange(n):
         a = ids[s]
-        for b in range(d):
-            out_position[a, b] = position[s, b]
-            for c in range(d):
-                out_frame[a, b, c] = frame[s, b, c]
+        scatter_state_row(s, a, position, frame, speed, curvature, out_position, out_frame,
+                          out_speed, out_curvature)
         for b in range(d - 1):
-            out_curvature[a, b] = curvature[s, b]
             out_spin[a, b] = held[s, b]
-        out_speed[a] = speed[s]
         out_theta[a] = theta[s]
         for t in range(k):
             out_neighbours[a, t] = ids[chosen[s, t]]

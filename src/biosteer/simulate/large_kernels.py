@@ -368,6 +368,21 @@ def centred(position, centre, out):
             out[i, a] = position[i, a] - centre[a]
 
 
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def scatter_state_row(s, a, position, frame, speed, curvature, out_position, out_frame,
+                      out_speed, out_curvature):
+    """Slot ``s``'s position, frame, speed and curvature written at agent index ``a`` (the
+    state part of every engine's snapshot scatter; inlined, so no call counts references)."""
+    d = position.shape[1]
+    for b in range(d):
+        out_position[a, b] = position[s, b]
+        for c in range(d):
+            out_frame[a, b, c] = frame[s, b, c]
+    for b in range(d - 1):
+        out_curvature[a, b] = curvature[s, b]
+    out_speed[a] = speed[s]
+
+
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def scatter_snapshot(ids, position, frame, speed, curvature, chosen, extra, theta, fallback,
                      defined, out_position, out_frame, out_speed, out_curvature, used, out_theta,
@@ -378,18 +393,13 @@ def scatter_snapshot(ids, position, frame, speed, curvature, chosen, extra, thet
     agent indices: the K nearest, then the (K+1)-th where Algorithm 1 used it, -1 elsewhere.
     The other ``out_*`` arrays have the shapes of their inputs.
     """
-    n, d = position.shape
+    n = position.shape[0]
     k = chosen.shape[1]
     width = used.shape[1]
     for s in nb.prange(n):
         a = ids[s]
-        for b in range(d):
-            out_position[a, b] = position[s, b]
-            for c in range(d):
-                out_frame[a, b, c] = frame[s, b, c]
-        for b in range(d - 1):
-            out_curvature[a, b] = curvature[s, b]
-        out_speed[a] = speed[s]
+        scatter_state_row(s, a, position, frame, speed, curvature, out_position, out_frame,
+                          out_speed, out_curvature)
         out_theta[a] = theta[s]
         out_fallback[a] = fallback[s]
         out_defined[a] = defined[s]
