@@ -83,6 +83,34 @@ def test_constant_speed_array_is_used_once_and_left_untouched() -> None:
     np.testing.assert_array_equal(out["speed"].values[-1], given)
 
 
+@pytest.mark.parametrize("d", [2, 3])
+def test_one_speed_for_all_is_held_once_and_2d_keeps_the_tangent(d: int) -> None:
+    """A speed shared by every agent is held once (no (n,) array), a 2D flock keeps only
+    its tangents (the normal is rebuilt as (-x1, x0)), and the run is still simulate's."""
+    rng = np.random.default_rng(d)
+    initial = AgentState(rng.uniform(0, 3, (50, d)), random_frames(50, d, rng),
+                         np.full(50, 0.07))
+    params = TVAParams(k=3, mu=1.0)
+    engine = LargeTVA(initial, params, 0.04)
+    assert engine._speed.shape == (1,)
+    assert engine.frame.shape == ((50, 1, 2) if d == 2 else (50, 3, 3))
+    np.testing.assert_array_equal(engine.speed, initial.speed)
+    ref = simulate(make_tva(params), initial, dt=0.04, steps=120, record_every=20)
+    out = run_large_tva(initial, params, dt=0.04, steps=120, record_every=20, list_size=4)
+    assert_agree(ref, out)
+    for _ in range(30):
+        engine.step()
+    engine.compute_controls(keep=True)
+    state, _ = engine.snapshot(groups=False)
+    if d == 2:
+        np.testing.assert_array_equal(state.frame[:, 1, 0], -state.frame[:, 0, 1])
+        np.testing.assert_array_equal(state.frame[:, 1, 1], state.frame[:, 0, 0])
+    slots = np.arange(0, 50, 7)
+    np.testing.assert_array_equal(engine.frames(slots), engine.frames()[slots])
+    np.testing.assert_array_equal(state.speed, initial.speed)
+    assert orthonormality_error(state.frame) < 1e-13
+
+
 def test_subnormal_turn_is_a_straight_step() -> None:
     """A turning angle so small that its half underflows to 0 (the smallest subnormal) is a
     straight step, not 0 / 0 (a 10^5-agent run went NaN at step 205 and hung the rebuild)."""

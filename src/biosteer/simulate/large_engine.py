@@ -67,6 +67,9 @@ class LargeTVA:
     seed : int, the run's seed (for the noise).
     own : bool, take over ``initial``'s arrays (float64, contiguous) instead of copying them:
         they are then overwritten, and a huge flock is not held twice.
+
+    State (slot order): ``position`` (n, d); ``frame`` the frame rows kept, (n, 1, 2) in 2D
+    (the tangent; the normal is (-x1, x0), see ``frames``) or (n, 3, 3); ``speed`` (n,).
     """
 
     def __init__(self, initial: AgentState, params: TVAParams, dt: float, speed: object = None,
@@ -93,14 +96,25 @@ class LargeTVA:
             return array if own and array is values else array.copy()
 
         self.position = take(initial.position)
-        self.frame = take(initial.frame)
+        # in 2D only the tangent row is kept: the step turns the normal into exactly
+        # (-x1, x0) of the turned tangent (same products, summed in either order), so it is
+        # rebuilt from it bit for bit (16 B per agent less). Taken over (``own``), the
+        # caller's (n, 2, 2) array is used as it is, and its normal row goes stale.
+        if self.dim == 2 and not own:
+            self.frame = np.array(initial.frame[:, :1], dtype=np.float64, order="C")
+        else:
+            self.frame = take(initial.frame)
         self.ids = np.arange(n, dtype=np.int32 if n < 2**31 else np.int64)
-        self.speed = take(initial.speed)
-        self.speed = self._speed_at(self.time)
+        self._speed = take(initial.speed)
+        self._speed = self._speed_at(self.time)
         if isinstance(self._speed_fn, ConstantSpeed):
             # constant speeds are re-sorted with the state: no call and no gather a step
             # (a million agents: 11 ms a step)
             self._speed_fn = None
+        if self._speed_fn is None and n > 1 and np.all(self._speed == self._speed[0]):
+            # one speed for all: held once, (1,), as the kernels read it (8 B per agent less,
+            # and no neighbour's speed to fetch)
+            self._speed = self._speed[:1].copy()
         self.curvature = np.zeros((n, self.dim - 1))
         self._arange: Any = np.arange(n, dtype=self.ids.dtype)
         self.k = params.k_at(self.time)
@@ -130,9 +144,31 @@ class LargeTVA:
         """Time of the current state, s (``t0 + steps_done * dt``, as ``simulate`` counts)."""
         return self.t0 + self.steps_done * self.dt
 
+    @property
+    def speed(self) -> FloatArray:
+        """(n,) float, m/s, slot order (a read-only broadcast of one value when all agents
+        share it)."""
+        if self._speed.shape[0] == self.n:
+            return self._speed
+        common: FloatArray = np.broadcast_to(self._speed, (self.n,))
+        return common
+
+    def frames(self, slots: Any = None) -> FloatArray:
+        """(n, d, d) float, rows x, y[, z], of every slot (or of ``slots``): in 2D the
+        normal is made from the kept tangent, ``(-x1, x0)``."""
+        kept = self.frame if slots is None else self.frame[slots]
+        if self.dim == 3:
+            return np.array(kept)
+        tangent = kept[:, 0]
+        out = np.empty((tangent.shape[0], 2, 2))
+        out[:, 0] = tangent
+        out[:, 1, 0] = -tangent[:, 1]
+        out[:, 1, 1] = tangent[:, 0]
+        return out
+
     def _speed_at(self, t: float) -> FloatArray:
         if self._speed_fn is None:
-            return self.speed
+            return self._speed
         return np.ascontiguousarray(np.asarray(self._speed_fn(t), dtype=float)[self.ids])
 
     def _width(self, k: int) -> int:
@@ -154,7 +190,7 @@ class LargeTVA:
 
         n = self.n
         visited = np.empty(n, dtype=np.bool_)
-        for rows in (self.position, self.frame.reshape(n, -1), self.speed.reshape(n, 1),
+        for rows in (self.position, self.frame.reshape(n, -1), self._speed.reshape(-1, 1),
                      self.ids.reshape(n, 1), self.lists):
             if rows.shape[0] != n:
                 continue
@@ -292,7 +328,7 @@ class LargeTVA:
             lk.gather_rows(self._normals.draw(round(self.time / self.dt)), self.ids, normals)
         spec = grid.spec
         sums = lk.tva_controls(
-            self.position, self.frame, self.speed, self.ids, self.lists, self.tier, self.bound,
+            self.position, self.frame, self._speed, self.ids, self.lists, self.tier, self.bound,
             self.ref, self._centre,
             self.shift, self.dmax, slop, k, float(self.params.mu),
             float(self.params.fallback_tol), grid.cell_start, self._arange, grid.cell_key,
@@ -331,13 +367,13 @@ class LargeTVA:
         # any common shift keeps the bound valid; the mean drift keeps delta_max small
         shift = self.shift + self._drift * self.dt
         ref = self.ref if not self._kd_tree else self.ref[:0]
-        self.dmax = float(lk.exact_step_inplace(self.position, self.frame, self.speed,
+        self.dmax = float(lk.exact_step_inplace(self.position, self.frame, self._speed,
                                                 self.curvature, self.dt, ref, self._centre,
                                                 shift,
                                                 gk.n_chunks(self.n)))
         self.shift = shift
         self.steps_done += 1
-        self.speed = self._speed_at(self.time)
+        self._speed = self._speed_at(self.time)
 
     def step(self) -> dict[str, float]:
         """``compute_controls`` then ``advance``; returns the summaries of the old state."""
@@ -365,7 +401,7 @@ class LargeTVA:
         n, k, ids = self.n, self.k, self.ids
         dg = self._diag
         position = np.empty_like(self.position)
-        frame = np.empty_like(self.frame)
+        frame = np.empty((n, self.dim, self.dim))
         speed = np.empty(n)
         curvature = np.empty_like(self.curvature)
         used = np.empty((n, self.params.k_max + 1), dtype=np.int64)
@@ -373,7 +409,7 @@ class LargeTVA:
         fallback = np.empty(n, dtype=np.bool_)
         defined = np.empty(n, dtype=np.bool_)
         with kernel_threads(n):
-            lk.scatter_snapshot(ids, self.position, self.frame, self.speed, self.curvature,
+            lk.scatter_snapshot(ids, self.position, self.frame, self._speed, self.curvature,
                                 dg["chosen"], dg["extra"], dg["theta"], dg["fallback"],
                                 dg["defined"], position, frame, speed, curvature, used, theta,
                                 fallback, defined)
@@ -448,6 +484,6 @@ class LargeTVA:
         }
         if groups:
             self._add_groups(diagnostics, agents)
-        state = AgentState(self.position[slots], self.frame[slots], self.speed[slots],
+        state = AgentState(self.position[slots], self.frames(slots), self.speed[slots],
                            self.time)
         return state, Controls(self.curvature[slots], diagnostics)

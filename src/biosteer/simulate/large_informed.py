@@ -96,7 +96,7 @@ class LargeInformed:
             if time < spec.start - 1e-9 or idx.size == 0:
                 continue
             slots = self._slots(idx)
-            frame = tva.frame[slots]
+            frame = tva.frames(slots)
             if self.goals[i] is None:
                 self.goals[i] = _turned(frame[:, 0], spec.direction)
             g = self.goals[i]

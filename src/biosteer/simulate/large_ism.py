@@ -105,8 +105,13 @@ class LargeISM:
 
     @property
     def frame(self) -> FloatArray:
-        """(n, d, d) float, rows x, y[, z], slot order."""
+        """The kept frame rows in slot order (see ``LargeTVA.frame``: (n, 1, 2), the tangent,
+        in 2D; (n, 3, 3) in 3D); ``frames()`` gives whole frames."""
         return self.tva.frame
+
+    def frames(self, slots: Any = None) -> FloatArray:
+        """(n, d, d) float, rows x, y[, z], slot order (see ``LargeTVA.frames``)."""
+        return self.tva.frames(slots)
 
     @property
     def speed(self) -> FloatArray:
@@ -158,7 +163,7 @@ class LargeISM:
         turning = tva._slot_normals if tva.noise > 0 else np.empty((0, d - 1))
         with kernel_threads(n):
             contrast = ik.ism_controls(
-                tva.frame, tva.speed, tva._diag["chosen"], self.spin, kicks, self._kick,
+                tva.frame, tva._speed, tva._diag["chosen"], self.spin, kicks, self._kick,
                 float(p.coupling), self._decay, self._phi, self._psi, self.dt,
                 float(p.inertia), turning, tva._sigma, tva.curvature, self._held,
                 self._theta, gk.n_chunks(n)).sum()
@@ -216,14 +221,14 @@ class LargeISM:
 
         tva, n = self.tva, self.n
         position = np.empty_like(tva.position)
-        frame = np.empty_like(tva.frame)
+        frame = np.empty((n, self.dim, self.dim))
         speed = np.empty(n)
         curvature = np.empty_like(tva.curvature)
         neighbours = np.empty((n, self.params.k), dtype=np.int64)
         spin = np.empty_like(self._held)
         theta = np.empty(n)
         with kernel_threads(n):
-            ik.scatter_ism(tva.ids, tva.position, tva.frame, tva.speed, tva.curvature,
+            ik.scatter_ism(tva.ids, tva.position, tva.frame, tva._speed, tva.curvature,
                            tva._diag["chosen"], self._held, self._theta, position, frame,
                            speed, curvature, neighbours, spin, theta)
         return AgentState(position, frame, speed, self.time), curvature, neighbours, spin, theta

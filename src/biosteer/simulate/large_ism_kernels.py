@@ -28,7 +28,8 @@ def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, 
 
     Parameters
     ----------
-    frame : (n, d, d) float, rows x, y[, z]; speed : (n,) float, m/s.
+    frame : (n, r, d) float and speed : (n,) or (1,) float, m/s, as ``LargeTVA`` keeps
+        them (see ``biosteer.simulate.large_kernels.tva_controls``).
     chosen : (n, K) int, slots of the K nearest of each slot, nearest first.
     spin : (n, d - 1) float, the spin w (chi rad/s), advanced in place over the step.
     kicks : (n, d - 1) standard normals in slot order, or (0, d - 1): the noise impulse is
@@ -46,7 +47,8 @@ def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, 
     -------
     (nchunk,) float, the contrast summed over each chunk.
     """
-    n, d = frame.shape[0], frame.shape[1]
+    n, d = frame.shape[0], frame.shape[2]
+    sp = 1 if speed.shape[0] == n else 0
     k = chosen.shape[1]
     noisy = kicks.shape[0] == n
     turned = turning.shape[0] == n
@@ -65,10 +67,13 @@ def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, 
                 s1 += frame[j, 0, 1]
                 if d == 3:
                     s2 += frame[j, 0, 2]
+            nu_i = speed[i * sp]
             for b in range(d - 1):
-                proj = frame[i, 1 + b, 0] * s0 + frame[i, 1 + b, 1] * s1
                 if d == 3:
-                    proj += frame[i, 1 + b, 2] * s2
+                    proj = (frame[i, 1 + b, 0] * s0 + frame[i, 1 + b, 1] * s1
+                            + frame[i, 1 + b, 2] * s2)
+                else:
+                    proj = -frame[i, 0, 1] * s0 + frame[i, 0, 0] * s1
                 force = coupling * proj
                 w = spin[i, b]
                 if noisy:
@@ -76,9 +81,9 @@ def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, 
                 held[i, b] = w
                 spin[i, b] = w * decay + force * dt * phi
                 mean = w * phi + force * dt * psi
-                c = mean / (inertia * speed[i])
+                c = mean / (inertia * nu_i)
                 if turned:
-                    c = c + (sigma * turning[i, b]) / speed[i]
+                    c = c + (sigma * turning[i, b]) / nu_i
                 curvature[i, b] = c
             norm = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
             scale = norm if norm > 0 else 1.0

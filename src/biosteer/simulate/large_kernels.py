@@ -102,7 +102,9 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
 
     Parameters
     ----------
-    position : (n, d) float, m; frame : (n, d, d) float, rows x, y[, z]; speed : (n,), m/s.
+    position : (n, d) float, m; frame : (n, r, d) float, rows x, y[, z] (2D: only row 0,
+        the tangent, is read; the normal is (-x1, x0)); speed : (n,) or (1,) (one speed
+        for all), m/s.
     ids : (n,) int, agent indices (break distance ties).
     lists : (n, m) int slots; the first ``tier`` (>= K + 1) entries are re-sorted in place
         by (distance, id) each step, the others only looked at when those do not suffice.
@@ -134,6 +136,7 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
     """
     n, d = position.shape
     m = lists.shape[1]
+    sp = 1 if speed.shape[0] == n else 0
     kq = min(k + 1, n - 1)
     can_widen = k + 1 <= n - 1
     noisy = noise.shape[0] == n
@@ -228,7 +231,7 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
                 scale = 0.0
                 for t in range(width):
                     j = sl[t]
-                    nu = speed[j]
+                    nu = speed[j] if sp else speed[0]
                     v0 += nu * frame[j, 0, 0]
                     v1 += nu * frame[j, 0, 1]
                     if d == 3:
@@ -257,26 +260,28 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
             t0 = frame[i, 0, 0]
             t1 = frame[i, 0, 1]
             t2 = frame[i, 0, 2] if d == 3 else 0.0
+            nu_i = speed[i] if sp else speed[0]
             dot = t0 * v0 + t1 * v1
-            tr = frame[i, 1, 0] * v0 + frame[i, 1, 1] * v1
             if d == 3:
                 dot += t2 * v2
-                tr += frame[i, 1, 2] * v2
+                tr = frame[i, 1, 0] * v0 + frame[i, 1, 1] * v1 + frame[i, 1, 2] * v2
                 curvature[i, 1] = mu * (frame[i, 2, 0] * v0 + frame[i, 2, 1] * v1
-                                        + frame[i, 2, 2] * v2) / speed[i]
-            curvature[i, 0] = mu * tr / speed[i]
+                                        + frame[i, 2, 2] * v2) / nu_i
+            else:
+                tr = -t1 * v0 + t0 * v1
+            curvature[i, 0] = mu * tr / nu_i
             if noisy:
                 for b in range(d - 1):
-                    curvature[i, b] = curvature[i, b] + (sigma * noise[i, b]) / speed[i]
+                    curvature[i, b] = curvature[i, b] + (sigma * noise[i, b]) / nu_i
             contrast = 1.0 - dot
             acc_contrast += contrast
             acc_fallback += 1.0 if fell_back else 0.0
             tan0 += t0
             tan1 += t1
             tan2 += t2
-            vel0 += speed[i] * t0
-            vel1 += speed[i] * t1
-            vel2 += speed[i] * t2
+            vel0 += nu_i * t0
+            vel1 += nu_i * t1
+            vel2 += nu_i * t2
             r = rows[i] if some else i
             if keep and r >= 0:
                 for t in range(k):
@@ -300,8 +305,10 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift, nchunk):
     """``biosteer.geometry.exact_step`` for every slot, updating ``position`` and ``frame`` in
-    place. ``cos a``, ``sinc a`` and ``(1 - cos a) / a^2`` come from the half angle (one sine,
-    one cosine), equal to ``exact_step``'s values to round-off.
+    place (2D: only the tangent row of ``frame`` is read and written, the normal is
+    (-x1, x0); ``speed`` (1,): one speed for all). ``cos a``, ``sinc a`` and
+    ``(1 - cos a) / a^2`` come from the half angle (one sine, one cosine), equal to
+    ``exact_step``'s values to round-off.
 
     Returns ``max_j |position_j - centre - ref_j - shift|`` after the step (m; 0 when ``ref``
     is empty): how far the agents strayed from the reference positions moved by ``shift``
@@ -312,9 +319,10 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift
     per = (n + nchunk - 1) // nchunk
     far = np.zeros(nchunk)
     track = ref.shape[0] == n
+    sp = 1 if speed.shape[0] == n else 0
     for chunk in nb.prange(nchunk):
         for i in range(chunk * per, min(n, (chunk + 1) * per)):
-            length = speed[i] * dt
+            length = speed[i * sp] * dt
             u = curvature[i, 0]
             v = curvature[i, 1] if d == 3 else 0.0
             a = math.sqrt(u * u + v * v) * length if d == 3 else u * length
@@ -329,14 +337,12 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift
             lf = length * length * 0.5 * half * half
             if d == 2:
                 x0, x1 = frame[i, 0, 0], frame[i, 0, 1]
-                y0, y1 = frame[i, 1, 0], frame[i, 1, 1]
+                y0, y1 = -x1, x0
                 position[i, 0] += ls * x0 + (lf * u) * y0
                 position[i, 1] += ls * x1 + (lf * u) * y1
                 s = u * ls
                 frame[i, 0, 0] = c * x0 + s * y0
                 frame[i, 0, 1] = c * x1 + s * y1
-                frame[i, 1, 0] = -s * x0 + c * y0
-                frame[i, 1, 1] = -s * x1 + c * y1
             else:
                 m00, m01, m02 = c, u * ls, v * ls
                 m10, m11, m12 = -u * ls, 1.0 - u * u * lf, -u * v * lf
@@ -372,15 +378,29 @@ def centred(position, centre, out):
 def scatter_state_row(s, a, position, frame, speed, curvature, out_position, out_frame,
                       out_speed, out_curvature):
     """Slot ``s``'s position, frame, speed and curvature written at agent index ``a`` (the
-    state part of every engine's snapshot scatter; inlined, so no call counts references)."""
+    state part of every engine's snapshot scatter; inlined, so no call counts references).
+    ``frame`` and ``speed`` as the engine keeps them (see ``tva_controls``); ``out_frame``
+    (n, d, d) gets whole frames."""
     d = position.shape[1]
     for b in range(d):
         out_position[a, b] = position[s, b]
-        for c in range(d):
-            out_frame[a, b, c] = frame[s, b, c]
+    if d == 2:
+        x0 = frame[s, 0, 0]
+        x1 = frame[s, 0, 1]
+        out_frame[a, 0, 0] = x0
+        out_frame[a, 0, 1] = x1
+        out_frame[a, 1, 0] = -x1
+        out_frame[a, 1, 1] = x0
+    else:
+        for b in range(d):
+            for c in range(d):
+                out_frame[a, b, c] = frame[s, b, c]
     for b in range(d - 1):
         out_curvature[a, b] = curvature[s, b]
-    out_speed[a] = speed[s]
+    if speed.shape[0] == position.shape[0]:
+        out_speed[a] = speed[s]
+    else:
+        out_speed[a] = speed[0]
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
