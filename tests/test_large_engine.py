@@ -310,6 +310,32 @@ def test_rescues_and_rebuilds_stay_exact(d: int, offset: float) -> None:
 
 
 @pytest.mark.parametrize("d", [2, 3])
+def test_held_rows_keep_their_nearest_while_agents_pass_each_other(d: int) -> None:
+    """A row ranked whole is then trusted to hold its K + 1 nearest in its first K + 1
+    entries until the agents could have closed the gap after the (K+1)-th: fast agents in
+    random directions (each step 0.4-1.6 % of the spacing) make those promises expire all the
+    time, and every step's neighbours are still the reference's."""
+    rng = np.random.default_rng(10 + d)
+    n, k = 400, 4
+    initial = AgentState(rng.uniform(0, 8, (n, d)), random_frames(n, d, rng),
+                         rng.uniform(0.1, 0.4, n))
+    engine = LargeTVA(initial, TVAParams(k=k, mu=0.05), 0.04)
+    held = expired = 0
+    for _ in range(60):
+        before = engine.expire > engine._travel
+        engine.compute_controls(keep=True)
+        state, controls = engine.snapshot(groups=False)
+        index, _ = knn(state.position, k + 1)
+        used = controls.diagnostics["neighbours"].values
+        np.testing.assert_array_equal(used[:, :k], index[:, :k])
+        engine.advance()
+        if before.shape == (n,):
+            held += int(before.sum())
+            expired += int((~before).sum())
+    assert held > 5 * n and expired > 5 * n  # both paths taken, many times
+
+
+@pytest.mark.parametrize("d", [2, 3])
 def test_lattice_flock_with_ties_agrees(d: int) -> None:
     """A lattice flock: most neighbour distances tie, and ties must break by index as in the
     reference, step after step."""

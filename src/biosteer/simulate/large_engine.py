@@ -89,6 +89,7 @@ class LargeTVA:
         self.list_size = list_size
         self.n, self.dim = n, initial.dim
         self._speed_fn: SpeedFn | None = None if speed is None else as_speed_fn(speed, n, dt)
+        self._vmax: float | None = None
         self.t0 = float(initial.time)
         self.steps_done = 0
         def take(values: Any) -> FloatArray:
@@ -122,6 +123,8 @@ class LargeTVA:
         self.bound = np.empty((0, 2), dtype=np.float32)
         self.tier = 1
         self.ref = np.empty((0, self.dim), dtype=np.float32)
+        self.expire = np.empty(0, dtype=np.float32)
+        self._travel = 0.0
         self._ref_error = 0.0
         self._centre = np.zeros(3)
         self.shift = np.zeros(3)
@@ -253,6 +256,10 @@ class LargeTVA:
         self._ref_error = math.sqrt(self.dim) * 2.0**-24 * (half + 1e-12 * self._ref_scale)
         self.shift = np.zeros(3)
         self.dmax = 0.0
+        if self.expire.shape[0] != n:
+            self.expire = np.empty(n, dtype=np.float32)
+        self.expire.fill(0.0)
+        self._travel = 0.0
         self._rebuild_due = False
         self._rescued = 0.0
         self.rebuilds += 1
@@ -269,6 +276,7 @@ class LargeTVA:
         self.tier = self.lists.shape[1]
         self.bound = np.full((n, 2), np.inf, dtype=np.float32)
         self.ref = np.empty((0, self.dim), dtype=np.float32)
+        self.expire = np.empty(0, dtype=np.float32)
         self.shift = np.zeros(3)
         self.dmax = 0.0
 
@@ -330,7 +338,7 @@ class LargeTVA:
         sums = lk.tva_controls(
             self.position, self.frame, self._speed, self.ids, self.lists, self.tier, self.bound,
             self.ref, self._centre,
-            self.shift, self.dmax, slop, k, float(self.params.mu),
+            self.shift, self.dmax, slop, self.expire, self._travel, k, float(self.params.mu),
             float(self.params.fallback_tol), grid.cell_start, self._arange, grid.cell_key,
             grid.table, spec.origin,
             spec.dims, spec.inv_h, spec.margin, self.curvature, keep, rows, chosen, theta,
@@ -367,6 +375,12 @@ class LargeTVA:
         # any common shift keeps the bound valid; the mean drift keeps delta_max small
         shift = self.shift + self._drift * self.dt
         ref = self.ref if not self._kd_tree else self.ref[:0]
+        # no agent moves farther than its arc, speed * dt; the position's rounding is added
+        if self._speed_fn is not None or self._vmax is None:
+            self._vmax = float(self._speed.max())
+        self._travel += (self._vmax * self.dt * (1.0 + 1e-12)
+                         + 1e-15 * (1.0 + self._ref_scale + float(np.abs(shift).max())
+                                    + self.dmax))
         self.dmax = float(lk.exact_step_inplace(self.position, self.frame, self._speed,
                                                 self.curvature, self.dt, ref, self._centre,
                                                 shift,

@@ -94,7 +94,7 @@ def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, shift, dmax, slop,
-                 k, mu, tol,
+                 expire, travel, k, mu, tol,
                  cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin, curvature,
                  keep, rows, chosen,
                  theta, fallback, defined, extra, noise, sigma, nchunk):
@@ -115,6 +115,13 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
     shift : (3,) float, m, and dmax : float, m: ``|position_j - centre - ref_j - shift| <=
         dmax`` for all j, so an outsider is now farther than ``bound_i - delta_i - dmax``.
         slop : float, m, absolute rounding allowance.
+    expire : (n,) float32, m, or empty: a row with ``travel < expire[i]`` holds its K + 1
+        nearest of the first ``tier`` in its first K + 1 entries (in some order), so only
+        those are re-ranked. ``travel`` (m) adds up, over the steps since the lists were
+        built, the farthest any agent can move in a step; no distance changes by more than
+        twice that, so an order with a gap ``g`` between the (K+1)-th and the (K+2)-th of
+        the first ``tier`` holds while travel grows by less than ``g / 4``. Written for
+        every row that was ranked whole (0 where none can be promised).
     k : int, K; mu : float, 1/s; tol : float, Algorithm 1's relative tolerance.
     cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin : the grid of
         ``ref`` (dense or sparse, see ``biosteer.neighbours.grid_kernels``), searched for
@@ -139,6 +146,7 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
     sp = 1 if speed.shape[0] == n else 0
     kq = min(k + 1, n - 1)
     can_widen = k + 1 <= n - 1
+    holds = expire.shape[0] == n and tier > kq
     noisy = noise.shape[0] == n
     some = rows.shape[0] == n
     nchunk = max(min(n, nchunk), 1)
@@ -160,17 +168,31 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
             x0 = position[i, 0]
             x1 = position[i, 1]
             x2 = position[i, 2] if d == 3 else 0.0
-            # the first tier, then (only if it cannot be proven) the whole list
+            # the first tier, then (only if it cannot be proven) the whole list; a held row
+            # first ranks only its first K + 1 (the rest of its tier is farther, see expire)
+            fast = holds and travel < expire[i]
             proven = False
+            ranked = -1
             own = 0.0
             if bound[i, 0] < math.inf:
                 e0 = x0 - centre[0] - ref[i, 0] - shift[0]
                 e1 = x1 - centre[1] - ref[i, 1] - shift[1]
                 e2 = x2 - centre[2] - ref[i, 2] - shift[2] if d == 3 else 0.0
                 own = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-            for stage in range(2):
-                lo = 0 if stage == 0 else tier
-                hi = tier if stage == 0 else m
+            for stage in range(3):
+                if stage == 0:
+                    lo, hi = 0, kq if fast else tier
+                elif stage == 1:
+                    lo, hi = kq if fast else tier, tier
+                else:
+                    lo, hi = tier, m
+                if lo >= hi:
+                    continue
+                # last step's order usually still holds with a margin: checked on the way,
+                # in registers and without branches (the insertion sort's loads and
+                # compares cost 15 ns per agent even on sorted rows)
+                prev = d2s[lo - 1] if lo > 0 else -1.0
+                ordered = True
                 for t in range(lo, hi):
                     j = lists[i, t]
                     dx = x0 - position[j, 0]
@@ -181,10 +203,12 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
                         d2 += dz * dz
                     d2s[t] = d2
                     sl[t] = j
+                    ordered &= (d2 > prev) & (d2 - prev > 1e-15 * d2)
+                    prev = d2
                 # insertion sort by (distance, id): last step's order is almost right, and
                 # ids are only looked up for near ties
                 moved = False
-                for t in range(max(lo, 1), hi):
+                for t in range(max(lo, 1), lo if ordered else hi):
                     kd = d2s[t]
                     ks = sl[t]
                     u = t
@@ -202,17 +226,29 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
                         d2s[u] = kd
                         sl[u] = ks
                         moved = True
-                if stage == 0 and moved:
-                    for t in range(tier):
+                if stage < 2 and moved:
+                    for t in range(hi):
                         lists[i, t] = sl[t]
-                limit = bound[i, stage]
+                limit = bound[i, 0 if stage < 2 else 1]
                 if limit == math.inf:
                     proven = True
                 else:
                     reach = math.sqrt(d2s[kq - 1]) * (1.0 + 1e-12) + slop
                     proven = reach < limit - own - dmax
-                if proven or tier == m:
+                if proven or hi == m:
+                    ranked = hi if proven else -1
                     break
+            if holds and ranked != kq:
+                # ranked whole (the first tier sorted): promise the order for as long as the
+                # gap after the (K+1)-th allows; nothing after a search of the whole list
+                # or the grid (the tier in ``lists`` is then not the nearest)
+                promise = 0.0
+                if ranked == tier:
+                    gap = math.sqrt(d2s[kq]) - math.sqrt(d2s[kq - 1])
+                    gap -= 2.0 * slop + 1e-12 * math.sqrt(d2s[kq])
+                    if gap > 0.0:
+                        promise = (travel + 0.25 * gap) * DOWN32
+                expire[i] = promise
             if not proven:
                 n_unproven += 1.0
                 # the first K + 1 of the list, sorted by their distance now, bound the search
