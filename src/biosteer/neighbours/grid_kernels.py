@@ -187,10 +187,12 @@ def _cell_coord(f, dim):
 def _take(s0, s1, i, x0, x1, x2, position, ids, cell_items, kk, bd2, bslot, cnt, lim, bound):
     """Offer the agents ``cell_items[s0:s1]`` to slot ``i``'s list ``bd2``, ``bslot`` (its
     first ``cnt`` entries, sorted); returns the new ``cnt``, ``lim`` and ``bound``. Inlined
-    (numba IR), so that no call counts references."""
+    (numba IR), so that no call counts references. An empty ``cell_items`` is the identity
+    (cells that hold consecutive slots)."""
     d = position.shape[1]
+    listed = cell_items.shape[0] > 0
     for t in range(s0, s1):
-        j = cell_items[t]
+        j = cell_items[t] if listed else t
         if j == i:
             continue
         dx = x0 - position[j, 0]
@@ -237,7 +239,8 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, cell_key,
         be the array ``out_slot`` itself (a row is read before it is written).
     position : (n, d) float, metres; ids : (n,) int, agent index used to break ties.
     cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin : the grid (dense
-        or sparse, see the module notes and ``bin_agents``).
+        or sparse, see the module notes and ``bin_agents``); an empty ``cell_items``: cell
+        ``c`` holds the slots ``cell_start[c] <= s < cell_start[c + 1]``.
     shift : (3,) float, m; slop : float, m. The grid may index other positions ``g`` of the
         same slots (e.g. those of an earlier step) provided ``|position_j - shift - g_j| <=
         slop`` for every slot: the query point is then ``position_i - shift`` and every bound

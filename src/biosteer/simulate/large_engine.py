@@ -117,7 +117,8 @@ class LargeTVA:
             # and no neighbour's speed to fetch)
             self._speed = self._speed[:1].copy()
         self.curvature = np.zeros((n, self.dim - 1))
-        self._arange: Any = np.arange(n, dtype=self.ids.dtype)
+        # after a re-sort the cells hold consecutive slots: an empty cell_items says so
+        self._consecutive = np.empty(0, dtype=self.ids.dtype)
         self.k = params.k_at(self.time)
         self.lists = np.empty((0, 1), dtype=np.int32)
         self.bound = np.empty((0, 2), dtype=np.float32)
@@ -192,7 +193,16 @@ class LargeTVA:
         from biosteer.simulate import large_kernels as lk
 
         n = self.n
-        visited = np.empty(n, dtype=np.bool_)
+
+        def scratch(dtype: Any) -> Any:
+            # the old bounds, rebuild positions and promises are rebuilt after the re-sort:
+            # their memory is the scratch (no 13 B per agent on top of the flock)
+            for spare in (self.bound, self.expire, self.ref):
+                if spare.shape[0] == n and spare.nbytes >= n * np.dtype(dtype).itemsize:
+                    return spare.reshape(-1).view(np.uint8)[:n * np.dtype(dtype).itemsize
+                                                            ].view(dtype)
+            return np.empty(n, dtype=dtype)
+
         for rows in (self.position, self.frame.reshape(n, -1), self._speed.reshape(-1, 1),
                      self.ids.reshape(n, 1), self.lists):
             if rows.shape[0] != n:
@@ -200,11 +210,11 @@ class LargeTVA:
             # narrow rows: a column at a time, in parallel (one column of scratch); wide
             # rows (the lists): the cycle walk, which reads each row once
             if rows.shape[1] * rows.itemsize <= 32:
-                lk.permute_columns(rows, order, np.empty(n, dtype=rows.dtype))
+                lk.permute_columns(rows, order, scratch(rows.dtype))
             else:
-                lk.permute_rows(rows, order, visited)
+                lk.permute_rows(rows, order, scratch(np.bool_))
         if self.lists.shape[0] == n:
-            lk.renumber(self.lists, order, np.empty(n, dtype=self.lists.dtype))
+            lk.renumber(self.lists, order, scratch(self.lists.dtype))
 
     def _rebuild(self, k: int) -> None:
         """New candidate lists on a grid of the current positions (or the KD-tree mode)."""
@@ -230,7 +240,7 @@ class LargeTVA:
             return
         self._resort(grid.cell_items)
         # after the re-sort the cells hold consecutive slots: keep the grid without its items
-        grid = replace(grid, cell_items=self._arange)
+        grid = replace(grid, cell_items=self._consecutive)
         self._grid = grid
         warm = self.lists if same else np.empty((0, m), dtype=np.int32)
         if not same:
@@ -239,7 +249,7 @@ class LargeTVA:
         self.bound = np.empty((n, 2), dtype=np.float32)
         self.tier = self._tier(k, m)
         spec = grid.spec
-        lk.build_lists(self.position, self.ids, grid.cell_start, self._arange, grid.cell_key,
+        lk.build_lists(self.position, self.ids, grid.cell_start, grid.cell_items, grid.cell_key,
                        grid.table, spec.origin, spec.dims, spec.inv_h, spec.margin, warm,
                        self.lists, self.tier, self.bound, gk.n_chunks(n))
         self.ref = np.empty((0, self.dim), dtype=np.float32)
@@ -271,7 +281,7 @@ class LargeTVA:
         position[ids] = self.position
         index, _ = knn(position, min(k + 1, n - 1), workers=-1)
         slot_of = np.empty(n, dtype=np.int32)
-        slot_of[ids] = self._arange
+        slot_of[ids] = np.arange(n, dtype=np.int32)
         self.lists = np.ascontiguousarray(slot_of[index[ids]])
         self.tier = self.lists.shape[1]
         self.bound = np.full((n, 2), np.inf, dtype=np.float32)
@@ -339,7 +349,7 @@ class LargeTVA:
             self.position, self.frame, self._speed, self.ids, self.lists, self.tier, self.bound,
             self.ref, self._centre,
             self.shift, self.dmax, slop, self.expire, self._travel, k, float(self.params.mu),
-            float(self.params.fallback_tol), grid.cell_start, self._arange, grid.cell_key,
+            float(self.params.fallback_tol), grid.cell_start, grid.cell_items, grid.cell_key,
             grid.table, spec.origin,
             spec.dims, spec.inv_h, spec.margin, self.curvature, keep, rows, chosen, theta,
             fallback,
@@ -463,7 +473,7 @@ class LargeTVA:
 
     def _slots_of(self, agents: IntArray) -> IntArray:
         slot_of = np.empty(self.n, dtype=self.ids.dtype)
-        slot_of[self.ids] = self._arange
+        slot_of[self.ids] = np.arange(self.n, dtype=self.ids.dtype)
         slots: Any = slot_of[agents]
         return slots
 
