@@ -118,7 +118,7 @@ class LargeTVA:
             self._speed = self._speed[:1].copy()
         self.curvature = np.zeros((n, self.dim - 1))
         # after a re-sort the cells hold consecutive slots: an empty cell_items says so
-        self._consecutive = np.empty(0, dtype=self.ids.dtype)
+        self._consecutive: Any = np.empty(0, dtype=self.ids.dtype)
         self.k = params.k_at(self.time)
         self.lists = np.empty((0, 1), dtype=np.int32)
         self.bound = np.empty((0, 2), dtype=np.float32)
