@@ -184,16 +184,19 @@ def _cell_coord(f, dim):
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
-def _take(s0, s1, i, x0, x1, x2, position, ids, cell_items, kk, bd2, bslot, cnt, lim, bound):
+def _take(s0, s1, i, x0, x1, x2, position, ids, cell_items, kk, bd2, bslot, cnt, lim, bound,
+          stamp):
     """Offer the agents ``cell_items[s0:s1]`` to slot ``i``'s list ``bd2``, ``bslot`` (its
     first ``cnt`` entries, sorted); returns the new ``cnt``, ``lim`` and ``bound``. Inlined
     (numba IR), so that no call counts references. An empty ``cell_items`` is the identity
-    (cells that hold consecutive slots)."""
+    (cells that hold consecutive slots). Agents with ``stamp[j] == i`` are in the list
+    already and skipped (an empty ``stamp``: none is)."""
     d = position.shape[1]
     listed = cell_items.shape[0] > 0
+    stamped = stamp.shape[0] > 0
     for t in range(s0, s1):
         j = cell_items[t] if listed else t
-        if j == i:
+        if j == i or (stamped and stamp[j] == i):
             continue
         dx = x0 - position[j, 0]
         dy = x1 - position[j, 1]
@@ -229,7 +232,7 @@ def _take(s0, s1, i, x0, x1, x2, position, ids, cell_items, kk, bd2, bslot, cnt,
 
 @nb.njit(cache=True, error_model="numpy")
 def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, cell_key, table, origin,
-              dims, inv_h, margin, shift, slop, out_slot, out_key, row0):
+              dims, inv_h, margin, shift, slop, out_slot, out_key, row0, stamp):
     """Top ``kk`` (by ``(distance, id)``) of the slots ``i0 <= i < i1``.
 
     Parameters
@@ -248,6 +251,12 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, cell_key,
     out_slot : (rows, kk) int, row ``i - row0`` receives slot ``i``'s neighbours.
     out_key : (rows, kk) float, their distances (m), or an empty (0, kk) array (not kept).
     row0 : int, first row (0 when the outputs cover every slot).
+    stamp : (n,) int scratch of values that are no slot (e.g. -1), or an empty array. With
+        it, a warm row's agents are put in the list first and marked ``stamp[j] = i``, and
+        the cells skip them: no distance, no insertion for the agents most likely to stay
+        (a rebuild of 10^6 lists: see ``build_lists``). Rows handled at the same time by
+        other threads may overwrite a mark: the agent is then offered again and found in
+        the list, as without marks.
 
     Returns
     -------
@@ -262,6 +271,7 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, cell_key,
     d = position.shape[1]
     bd2 = np.empty(kk)
     bslot = np.empty(kk, dtype=np.int64)
+    no_stamp = stamp[:0]
     have_warm = warm.shape[0] == position.shape[0] and warm.shape[1] >= kk
     slack = (1.0 + PRUNE_SLACK) * inv_h
     sparse = table.shape[0] > 0
@@ -279,6 +289,8 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, cell_key,
         # a warm row of kk distinct other agents bounds the K-th distance: candidates beyond
         # it cannot enter the list, and one block of cells covers the bound
         lim = math.inf
+        cnt = 0
+        seeded = False
         if have_warm:
             for t in range(warm.shape[1]):
                 j = warm[i, t]
@@ -293,8 +305,15 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, cell_key,
                     d2 += dz * dz
                 lim = d2 if t == 0 else max(lim, d2)
             lim *= 1.0 + 1e-14
+            seeded = lim < math.inf and stamp.shape[0] > 0
         bound = math.sqrt(lim)
-        cnt = 0
+        if seeded:
+            # the warm row first (nearly in order: cheap insertions), then marked
+            lim = math.inf
+            cnt, lim, bound = _take(0, warm.shape[1], i, x0, x1, x2, position, ids, warm[i],
+                                    kk, bd2, bslot, cnt, lim, bound, no_stamp)
+            for t in range(warm.shape[1]):
+                stamp[warm[i, t]] = i
         c0 = _cell_coord(f0, dims[0])
         c1 = _cell_coord(f1, dims[1])
         c2 = _cell_coord(f2, dims[2])
@@ -336,14 +355,14 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, cell_key,
                         if gaps[o] <= first:
                             cnt, lim, bound = _take(cell_start[o], cell_start[o + 1], i, x0, x1,
                                                     x2, position, ids, cell_items, kk, bd2,
-                                                    bslot, cnt, lim, bound)
+                                                    bslot, cnt, lim, bound, stamp)
                 for o in range(nocc):
                     thr = (bound + slop) * slack + 2.0 * margin + 1e-300
                     if gaps[o] <= first or gaps[o] > thr * thr:
                         continue
                     cnt, lim, bound = _take(cell_start[o], cell_start[o + 1], i, x0, x1, x2,
                                             position, ids, cell_items, kk, bd2, bslot, cnt,
-                                            lim, bound)
+                                            lim, bound, stamp)
                 break
             for q0 in range(lo0, hi0 + 1):
                 g0 = _gap(q0, f0)
@@ -372,7 +391,7 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, cell_key,
                             c = o
                         cnt, lim, bound = _take(cell_start[c], cell_start[c + 1], i, x0, x1, x2,
                                                 position, ids, cell_items, kk, bd2, bslot, cnt,
-                                                lim, bound)
+                                                lim, bound, stamp)
             if ring < 0:
                 break
             # stop once every cell beyond the visited block is farther than the K-th
@@ -418,7 +437,8 @@ def knn_all(position, ids, cell_start, cell_items, cell_key, table, origin, dims
     for ch in nb.prange(nchunk):
         kth[ch] = knn_range(ch * per, min(n, (ch + 1) * per), kk, warm, position, ids,
                             cell_start, cell_items, cell_key, table, origin, dims, inv_h,
-                            margin, np.zeros(3), 0.0, out_slot, out_key, 0)
+                            margin, np.zeros(3), 0.0, out_slot, out_key, 0,
+                            np.empty(0, dtype=np.int64))
     return kth.sum()
 
 

@@ -249,9 +249,15 @@ class LargeTVA:
         self.bound = np.empty((n, 2), dtype=np.float32)
         self.tier = self._tier(k, m)
         spec = grid.spec
+        # the promises are rebuilt below: their memory marks the warm rows' agents
+        if self.expire.shape[0] != n:
+            self.expire = np.empty(n, dtype=np.float32)
+        marks = warm.shape[0] > 0 and n < 2**31
+        stamp = self.expire.view(np.int32) if marks else np.empty(0, dtype=np.int32)
+        stamp.fill(-1)
         lk.build_lists(self.position, self.ids, grid.cell_start, grid.cell_items, grid.cell_key,
                        grid.table, spec.origin, spec.dims, spec.inv_h, spec.margin, warm,
-                       self.lists, self.tier, self.bound, gk.n_chunks(n))
+                       self.lists, self.tier, self.bound, stamp, gk.n_chunks(n))
         self.ref = np.empty((0, self.dim), dtype=np.float32)
         self._ref_scale = float(np.abs(self.position).max())
         # kept relative to the flock's centre, in float32: a coordinate is held to half an
@@ -266,8 +272,6 @@ class LargeTVA:
         self._ref_error = math.sqrt(self.dim) * 2.0**-24 * (half + 1e-12 * self._ref_scale)
         self.shift = np.zeros(3)
         self.dmax = 0.0
-        if self.expire.shape[0] != n:
-            self.expire = np.empty(n, dtype=np.float32)
         self.expire.fill(0.0)
         self._travel = 0.0
         self._rebuild_due = False

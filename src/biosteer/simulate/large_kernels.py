@@ -64,12 +64,13 @@ def renumber(lists, order, inverse):
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, dims, inv_h,
-                margin, warm, lists, tier, bound, nchunk):
+                margin, warm, lists, tier, bound, stamp, nchunk):
     """Candidate lists: the ``m`` nearest of every slot (``lists`` (n, m), written, sorted)
     and ``bound`` (n, 2) (float32 or float64), the distances of the ``tier``-th and of the
     m-th, rounded down (``inf`` when the list holds everyone): every agent outside the
     first ``tier`` entries is at least ``bound[i, 0]`` away, every agent outside the list
-    at least ``bound[i, 1]``. ``warm``: see ``knn_range``."""
+    at least ``bound[i, 1]``. ``warm`` and ``stamp`` (n,) int scratch, filled with -1 on
+    entry, or empty: see ``knn_range``."""
     n, d = position.shape
     m = lists.shape[1]
     everyone = m >= n - 1
@@ -79,7 +80,8 @@ def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, 
         i0 = ch * per
         i1 = min(n, i0 + per)
         knn_range(i0, i1, m, warm, position, ids, cell_start, cell_items, cell_key, table,
-                  origin, dims, inv_h, margin, np.zeros(3), 0.0, lists, np.empty((0, m)), 0)
+                  origin, dims, inv_h, margin, np.zeros(3), 0.0, lists, np.empty((0, m)), 0,
+                  stamp)
         for i in range(i0, i1):
             for col in range(2):
                 j = lists[i, tier - 1] if col == 0 else lists[i, m - 1]
@@ -159,6 +161,7 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
         d2s = np.empty(m)
         sl = np.empty(m, dtype=np.int64)
         wide = np.empty((1, kq), dtype=lists.dtype)
+        no_stamp = np.empty(0, dtype=lists.dtype)
         no_key = np.empty((0, kq))
         acc_contrast = 0.0
         acc_fallback = 0.0
@@ -255,7 +258,7 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
                 # (the whole list's farthest would search twice the area)
                 knn_range(i, i + 1, kq, head, position, ids, cell_start, cell_items, cell_key,
                           table, origin, dims, inv_h, margin, shift, dmax + slop, wide, no_key,
-                          i)
+                          i, no_stamp)
                 for t in range(kq):
                     sl[t] = wide[0, t]
             # Algorithm 1 on the K nearest, then the K + 1 nearest if their mean vanishes
