@@ -27,6 +27,10 @@ IntArray = NDArray[np.int64]
 
 #: steps between attempts to leave the KD-tree mode of a crowded flock
 KD_RETRY = 16
+#: the lists are rebuilt when one step rescues n / REBUILD_STEP rows, or the rescues since
+#: the last rebuild reach n / REBUILD_TOTAL (see ``LargeTVA._compute_controls``)
+REBUILD_STEP = 256
+REBUILD_TOTAL = 8
 #: cell side over the mean m-th distance of a dense grid in 3D: larger cells make the list
 #: rebuilds of clustered flocks cheaper (10^6 agents, 20 clusters, same run: 455 -> 359 CPU
 #: ns per agent-step; uniform flocks unchanged; 2D gains nothing, keeps ``CELL_SCALE``).
@@ -49,7 +53,7 @@ class LargeTVA:
     float32 about the flock's centre and the bounds rounded down to float32; the rounding is
     added to every allowance). A row that cannot be proven is searched
     exactly on the rebuild grid (a rescue); the lists are rebuilt when one step needs rescues for
-    1/32 of the rows or the rescues since the last rebuild reach n/2. Clustered flocks use a sparse
+    1/256 of the rows or the rescues since the last rebuild reach n/8. Clustered flocks use a sparse
     grid (see ``biosteer.neighbours.grid``); a flock too crowded even for it uses the KD-tree.
 
     Parameters
@@ -359,10 +363,14 @@ class LargeTVA:
             fallback,
             defined, extra, normals, self._sigma, gk.n_chunks(n),
         ).sum(axis=0)
-        # a rescue costs about what rebuilding one list costs: rebuild once the rescues since
-        # the last rebuild add up to half a rebuild, or one step needs many of them
+        # rescues are the visible part of lists running out (rows that need the whole list
+        # come before them): rebuild once one step needs n/256 of them, or n/8 add up since
+        # the last rebuild. Measured, 10^6 agents, 200 steps, one thread, once the marked
+        # rebuild made rebuilds a third cheaper (the old n/32, n/2 -> these): 2D uniform
+        # 94.6 -> 89.5, 3D uniform 188.5 -> 168.5, 2D clusters 119.9 -> 116.6, 3D clusters
+        # 300.6 -> 306.7 ns per agent-step (n/1024, n/32: 88.5, 175.4, 126.9, 327.7)
         self._rescued += float(sums[1])
-        if sums[1] * 32 > n or self._rescued * 2 > n:
+        if sums[1] * REBUILD_STEP > n or self._rescued * REBUILD_TOTAL > n:
             self._rebuild_due = True
         self._drift[:d] = sums[6:6 + d] / n
         summary = {
