@@ -155,6 +155,9 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
     per = (n + nchunk - 1) // nchunk
     sums = np.zeros((nchunk, N_SUMS))
     head = lists[:, :kq]
+    # in locals: the loop's stores could alias the arrays, so they would be loaded each time
+    cen0, cen1, cen2 = centre[0], centre[1], centre[2]
+    sh0, sh1, sh2 = shift[0], shift[1], shift[2]
     for ch in nb.prange(nchunk):
         i0 = ch * per
         i1 = min(n, i0 + per)
@@ -178,9 +181,9 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
             ranked = -1
             own = 0.0
             if bound[i, 0] < math.inf:
-                e0 = x0 - centre[0] - ref[i, 0] - shift[0]
-                e1 = x1 - centre[1] - ref[i, 1] - shift[1]
-                e2 = x2 - centre[2] - ref[i, 2] - shift[2] if d == 3 else 0.0
+                e0 = x0 - cen0 - ref[i, 0] - sh0
+                e1 = x1 - cen1 - ref[i, 1] - sh1
+                e2 = x2 - cen2 - ref[i, 2] - sh2 if d == 3 else 0.0
                 own = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
             for stage in range(3):
                 if stage == 0:
@@ -359,7 +362,12 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift
     far = np.zeros(nchunk)
     track = ref.shape[0] == n
     sp = 1 if speed.shape[0] == n else 0
+    # in locals: the stores to position and frame could alias them (reloaded each time, and
+    # the running maximum through memory is a chain of store-to-load waits)
+    cen0, cen1, cen2 = centre[0], centre[1], centre[2]
+    sh0, sh1, sh2 = shift[0], shift[1], shift[2]
     for chunk in nb.prange(nchunk):
+        best = 0.0
         for i in range(chunk * per, min(n, (chunk + 1) * per)):
             length = speed[i * sp] * dt
             u = curvature[i, 0]
@@ -395,11 +403,14 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift
                     frame[i, 1, b] = m10 * x + m11 * y + m12 * z
                     frame[i, 2, b] = m20 * x + m21 * y + m22 * z
             if track:
-                sq = 0.0
-                for b in range(d):
-                    e = position[i, b] - centre[b] - ref[i, b] - shift[b]
-                    sq += e * e
-                far[chunk] = max(far[chunk], sq)
+                e0 = position[i, 0] - cen0 - ref[i, 0] - sh0
+                e1 = position[i, 1] - cen1 - ref[i, 1] - sh1
+                sq = e0 * e0 + e1 * e1
+                if d == 3:
+                    e2 = position[i, 2] - cen2 - ref[i, 2] - sh2
+                    sq += e2 * e2
+                best = max(best, sq)
+        far[chunk] = best
     return math.sqrt(far.max())
 
 
