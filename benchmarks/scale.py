@@ -80,6 +80,8 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
     warm.step()
     warm._rebuild(k)  # the re-sort kernels too
     warm.step()
+    warm.compute_controls(keep=True)  # and the groups: a cold cache timed their compilation
+    warm._add_groups({}, None)
     initial = make_flock(n, d, layout)
     engine = LargeTVA(initial, params, dt)
     t0 = time.perf_counter()
