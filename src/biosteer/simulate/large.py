@@ -74,13 +74,15 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     from biosteer.neighbours import groups_kernels as gr
     from biosteer.neighbours.numba_cache import cached
     from biosteer.simulate import large_kernels as lk
+    from biosteer.simulate import large_layout_kernels as lay
 
-    kernels = [lk.tva_controls, lk.build_lists, lk.exact_step_inplace, lk.scatter_snapshot]
+    kernels = [lk.tva_controls, lk.build_lists, lk.exact_step_inplace, lk.scatter_snapshot,
+               lay.permute_columns, lay.permute_rows, lay.renumber, lay.centred]
     kernels += [gr.label_groups] if groups else []
     if noise:
         from biosteer.simulate import large_noise
 
-        kernels += [large_noise._chunks, lk.gather_rows]
+        kernels += [large_noise._chunks, lay.gather_rows]
     if ism:
         from biosteer.simulate import large_ism_kernels as ik
 

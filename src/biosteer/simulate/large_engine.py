@@ -180,8 +180,7 @@ class LargeTVA:
         return np.ascontiguousarray(np.asarray(self._speed_fn(t), dtype=float)[self.ids])
 
     def _width(self, k: int) -> int:
-        # measured on 10^6 agents: long enough lists that rebuilds stay rare
-        default = 2 * k + 4 if self.dim == 2 else 3 * k + 1
+        default = 2 * k + 4 if self.dim == 2 else 3 * k + 1  # measured on 10^6 agents
         m = self.list_size if self.list_size is not None else default
         return int(min(max(m, k + 1), self.n - 1))
 
@@ -193,37 +192,20 @@ class LargeTVA:
 
     def _resort(self, order: IntArray) -> None:
         """Permute the state so that slot ``s`` holds what slot ``order[s]`` held (in place:
-        a re-sort must not double the memory of a million-agent flock)."""
-        from biosteer.simulate import large_kernels as lk
+        a re-sort must not double the memory of a million-agent flock). The old bounds,
+        rebuild positions and promises, rebuilt after it, lend their memory as scratch."""
+        from biosteer.simulate import large_layout_kernels as lay
 
         n = self.n
-
-        def scratch(dtype: Any) -> Any:
-            # the old bounds, rebuild positions and promises are rebuilt after the re-sort:
-            # their memory is the scratch (no 13 B per agent on top of the flock)
-            for spare in (self.bound, self.expire, self.ref):
-                if spare.shape[0] == n and spare.nbytes >= n * np.dtype(dtype).itemsize:
-                    return spare.reshape(-1).view(np.uint8)[:n * np.dtype(dtype).itemsize
-                                                            ].view(dtype)
-            return np.empty(n, dtype=dtype)
-
-        for rows in (self.position, self.frame.reshape(n, -1), self._speed.reshape(-1, 1),
-                     self.ids.reshape(n, 1), self.lists):
-            if rows.shape[0] != n:
-                continue
-            # narrow rows: a column at a time, in parallel (one column of scratch); wide
-            # rows (the lists): the cycle walk, which reads each row once
-            if rows.shape[1] * rows.itemsize <= 32:
-                lk.permute_columns(rows, order, scratch(rows.dtype))
-            else:
-                lk.permute_rows(rows, order, scratch(np.bool_))
-        if self.lists.shape[0] == n:
-            lk.renumber(self.lists, order, scratch(self.lists.dtype))
+        lay.resort((self.position, self.frame.reshape(n, -1), self._speed.reshape(-1, 1),
+                    self.ids.reshape(n, 1), self.lists), self.lists, order,
+                   (self.bound, self.expire, self.ref))
 
     def _rebuild(self, k: int) -> None:
         """New candidate lists on a grid of the current positions (or the KD-tree mode)."""
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_kernels as lk
+        from biosteer.simulate import large_layout_kernels as lay
 
         n, m = self.n, self._width(k)
         same = self.lists.shape == (n, m)
@@ -249,7 +231,7 @@ class LargeTVA:
         warm = self.lists if same else np.empty((0, m), dtype=np.int32)
         if not same:
             self.lists = np.empty((n, m), dtype=np.int32)
-        self.bound = np.empty((0, 2), dtype=np.float32)
+        self.bound = np.empty((0, 2), dtype=np.float32)  # freed before its successor
         self.bound = np.empty((n, 2), dtype=np.float32)
         self.tier = self._tier(k, m)
         spec = grid.spec
@@ -271,7 +253,7 @@ class LargeTVA:
         self._centre = np.zeros(3)
         self._centre[:self.dim] = 0.5 * (low + high)
         self.ref = np.empty((n, self.dim), dtype=REF_DTYPE)
-        lk.centred(self.position, self._centre, self.ref)
+        lay.centred(self.position, self._centre, self.ref)
         half = float(np.max(0.5 * (high - low)))
         self._ref_error = math.sqrt(self.dim) * 2.0**-24 * (half + 1e-12 * self._ref_scale)
         self.shift = np.zeros(3)
@@ -314,6 +296,7 @@ class LargeTVA:
                           ) -> dict[str, float]:
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_kernels as lk
+        from biosteer.simulate import large_layout_kernels as lay
 
         n, d = self.n, self.dim
         k = self.params.k_at(self.time)
@@ -351,7 +334,7 @@ class LargeTVA:
                 self._normals = TurningNormals(self.seed, (n, d - 1), 4 * gk.n_threads())
                 self._slot_normals = np.empty((n, d - 1))
             normals = self._slot_normals
-            lk.gather_rows(self._normals.draw(round(self.time / self.dt)), self.ids, normals)
+            lay.gather_rows(self._normals.draw(round(self.time / self.dt)), self.ids, normals)
         spec = grid.spec
         sums = lk.tva_controls(
             self.position, self.frame, self._speed, self.ids, self.lists, self.tier, self.bound,
@@ -363,12 +346,9 @@ class LargeTVA:
             fallback,
             defined, extra, normals, self._sigma, gk.n_chunks(n),
         ).sum(axis=0)
-        # rescues are the visible part of lists running out (rows that need the whole list
-        # come before them): rebuild once one step needs n/256 of them, or n/8 add up since
-        # the last rebuild. Measured, 10^6 agents, 200 steps, one thread, once the marked
-        # rebuild made rebuilds a third cheaper (the old n/32, n/2 -> these): 2D uniform
-        # 94.6 -> 89.5, 3D uniform 188.5 -> 168.5, 2D clusters 119.9 -> 116.6, 3D clusters
-        # 300.6 -> 306.7 ns per agent-step (n/1024, n/32: 88.5, 175.4, 126.9, 327.7)
+        # rescues are the visible part of lists running out: rebuild at n/256 in one step or
+        # n/8 since the last rebuild (measured against n/32, n/2 and n/1024, n/32 on 10^6
+        # agents, 2D/3D, uniform/clusters, 200 steps: see the commit that set them)
         self._rescued += float(sums[1])
         if sums[1] * REBUILD_STEP > n or self._rescued * REBUILD_TOTAL > n:
             self._rebuild_due = True
@@ -449,18 +429,7 @@ class LargeTVA:
                                 dg["chosen"], dg["extra"], dg["theta"], dg["fallback"],
                                 dg["defined"], position, frame, speed, curvature, used, theta,
                                 fallback, defined)
-        diagnostics = {
-            "neighbours": Diagnostic(("agent", "k"), used,
-                                     {"long_name": "neighbours used (N_i), -1 = none"}),
-            "fallback": Diagnostic(("agent",), fallback,
-                                   {"long_name": "Algorithm 1 used the K+1 neighbourhood"}),
-            "heading_defined": Diagnostic(("agent",), defined,
-                                          {"long_name": "x_N defined (non-zero mean velocity)"}),
-            "contrast": Diagnostic(("agent",), theta, {"long_name": "Theta_i = 1 - x_i . x_N"}),
-            "flock_contrast": Diagnostic((), float(theta.sum()),
-                                         {"long_name": "Theta(t) = sum_i Theta_i"}),
-            "k_used": Diagnostic((), k, {"long_name": "neighbourhood size K in force"}),
-        }
+        diagnostics = _tva_diagnostics(used, fallback, defined, theta, float(theta.sum()), k)
         if groups:
             self._add_groups(diagnostics, None)
         return AgentState(position, frame, speed, self.time), Controls(curvature, diagnostics)
@@ -505,21 +474,27 @@ class LargeTVA:
         used[:, :k] = ids[dg["chosen"][rows]]
         extra = dg["extra"][rows]
         used[extra >= 0, k] = ids[extra[extra >= 0]]
-        diagnostics = {
-            "neighbours": Diagnostic(("agent", "k"), used,
-                                     {"long_name": "neighbours used (N_i), -1 = none"}),
-            "fallback": Diagnostic(("agent",), dg["fallback"][rows],
-                                   {"long_name": "Algorithm 1 used the K+1 neighbourhood"}),
-            "heading_defined": Diagnostic(("agent",), dg["defined"][rows],
-                                          {"long_name": "x_N defined (non-zero mean velocity)"}),
-            "contrast": Diagnostic(("agent",), dg["theta"][rows],
-                                   {"long_name": "Theta_i = 1 - x_i . x_N"}),
-            "flock_contrast": Diagnostic((), float(dg["summary"]["flock_contrast"]),
-                                         {"long_name": "Theta(t) = sum_i Theta_i"}),
-            "k_used": Diagnostic((), k, {"long_name": "neighbourhood size K in force"}),
-        }
+        diagnostics = _tva_diagnostics(used, dg["fallback"][rows], dg["defined"][rows],
+                                       dg["theta"][rows],
+                                       float(dg["summary"]["flock_contrast"]), k)
         if groups:
             self._add_groups(diagnostics, agents)
         state = AgentState(self.position[slots], self.frames(slots), self.speed[slots],
                            self.time)
         return state, Controls(self.curvature[slots], diagnostics)
+
+
+def _tva_diagnostics(used: Any, fallback: Any, defined: Any, theta: Any, flock: float,
+                     k: int) -> dict[str, Diagnostic]:
+    """``tva_step_controls``'s diagnostics from the engine's arrays (agent order)."""
+    return {
+        "neighbours": Diagnostic(("agent", "k"), used,
+                                 {"long_name": "neighbours used (N_i), -1 = none"}),
+        "fallback": Diagnostic(("agent",), fallback,
+                               {"long_name": "Algorithm 1 used the K+1 neighbourhood"}),
+        "heading_defined": Diagnostic(("agent",), defined,
+                                      {"long_name": "x_N defined (non-zero mean velocity)"}),
+        "contrast": Diagnostic(("agent",), theta, {"long_name": "Theta_i = 1 - x_i . x_N"}),
+        "flock_contrast": Diagnostic((), flock, {"long_name": "Theta(t) = sum_i Theta_i"}),
+        "k_used": Diagnostic((), k, {"long_name": "neighbourhood size K in force"}),
+    }

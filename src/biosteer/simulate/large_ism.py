@@ -143,7 +143,7 @@ class LargeISM:
         """
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_ism_kernels as ik
-        from biosteer.simulate import large_kernels as lk
+        from biosteer.simulate import large_layout_kernels as lay
 
         tva, p = self.tva, self.params
         inner = tva.compute_controls(keep=True)
@@ -159,7 +159,7 @@ class LargeISM:
                 self._slot_kicks = np.empty((n, d - 1))
             kicks = self._slot_kicks
             with kernel_threads(n):
-                lk.gather_rows(self._kicks.draw(round(self.time / self.dt)), tva.ids, kicks)
+                lay.gather_rows(self._kicks.draw(round(self.time / self.dt)), tva.ids, kicks)
         turning = tva._slot_normals if tva.noise > 0 else np.empty((0, d - 1))
         with kernel_threads(n):
             contrast = ik.ism_controls(

@@ -28,40 +28,6 @@ N_SUMS = 9
 DOWN32 = 1.0 - 2.0**-23
 
 
-@nb.njit(cache=True, error_model="numpy")
-def permute_rows(rows, order, visited):
-    """Row ``s`` of ``rows`` (n, w) becomes old row ``order[s]``, in place, cycle by cycle:
-    no second copy of the array (``visited`` (n,) bool is scratch)."""
-    n, w = rows.shape
-    visited[:] = False
-    held = np.empty(w, dtype=rows.dtype)
-    for start in range(n):
-        if visited[start]:
-            continue
-        held[:] = rows[start]
-        s = start
-        while True:
-            visited[s] = True
-            src = order[s]
-            if src == start:
-                rows[s, :] = held
-                break
-            rows[s, :] = rows[src, :]
-            s = src
-
-
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def renumber(lists, order, inverse):
-    """Slots in ``lists`` renumbered after the permutation ``order`` (new s = old order[s]);
-    ``inverse`` (n,) is scratch of the lists' dtype."""
-    n, m = lists.shape
-    for s in nb.prange(n):
-        inverse[order[s]] = s
-    for s in nb.prange(n):
-        for t in range(m):
-            lists[s, t] = inverse[lists[s, t]]
-
-
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, dims, inv_h,
                 margin, warm, lists, tier, bound, stamp, nchunk):
@@ -134,9 +100,10 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
         where Algorithm 1 used it, else -1).
     rows : (n,) int, or empty: keep only the slots with ``rows[i] >= 0``, in row
         ``rows[i]`` of those arrays (a few agents of a huge flock).
-    noise : (n, d - 1) float standard normals in slot order (see ``gather_rows``), or an
-        empty (0, d - 1) array: the turning rate ``sigma * noise[i]`` (rad/s) is added as
-        ``with_turning_noise`` adds it, ``curvature + rate / speed``. sigma : float, rad/s.
+    noise : (n, d - 1) float standard normals in slot order (see
+        ``large_layout_kernels.gather_rows``), or an empty (0, d - 1) array: the turning
+        rate ``sigma * noise[i]`` (rad/s) is added as ``with_turning_noise`` adds it,
+        ``curvature + rate / speed``. sigma : float, rad/s.
     nchunk : int, work units.
 
     Returns
@@ -354,7 +321,7 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift
 
     Returns ``max_j |position_j - centre - ref_j - shift|`` after the step (m; 0 when ``ref``
     is empty): how far the agents strayed from the reference positions moved by ``shift``
-    (``ref`` is kept relative to ``centre`` (3,), see ``centred``).
+    (``ref`` is kept relative to ``centre`` (3,), see ``large_layout_kernels.centred``).
     """
     n, d = position.shape
     nchunk = max(min(n, nchunk), 1)
@@ -414,16 +381,6 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift
     return math.sqrt(far.max())
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def centred(position, centre, out):
-    """``out = position - centre``, subtracted in float64 and stored in ``out``'s dtype
-    (float32: no float64 temporary of the whole flock)."""
-    n, d = position.shape
-    for i in nb.prange(n):
-        for a in range(d):
-            out[i, a] = position[i, a] - centre[a]
-
-
 @nb.njit(cache=True, error_model="numpy", inline="always")
 def scatter_state_row(s, a, position, frame, speed, curvature, out_position, out_frame,
                       out_speed, out_curvature):
@@ -479,41 +436,3 @@ def scatter_snapshot(ids, position, frame, speed, curvature, chosen, extra, thet
             used[a, t] = -1
         if extra[s] >= 0:
             used[a, k] = ids[extra[s]]
-
-
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def gather_rows(values, ids, out):
-    """``out[s] = values[ids[s]]``: agent-order rows (n, w) into slot order. A pass of its
-    own: the same random reads inside ``tva_controls`` cost ten times more."""
-    n, w = out.shape
-    if w == 1:
-        # one column (2D): a loop without the inner one runs twice as fast (1.3 vs 2.3 ms
-        # for 10^6 agents)
-        flat_out = out.reshape(n)
-        flat_values = values.reshape(values.shape[0])
-        for s in nb.prange(n):
-            flat_out[s] = flat_values[ids[s]]
-        return
-    if w == 2:
-        # two columns (3D), unrolled for the same reason
-        for s in nb.prange(n):
-            src = ids[s]
-            out[s, 0] = values[src, 0]
-            out[s, 1] = values[src, 1]
-        return
-    for s in nb.prange(n):
-        for b in range(w):
-            out[s, b] = values[ids[s], b]
-
-
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def permute_columns(rows, order, scratch):
-    """``permute_rows`` one column at a time through ``scratch`` (n,) (of ``rows``' dtype):
-    the same result, but the reads are independent, so both threads and the memory system
-    work in parallel (the cycle walk is one chain of dependent cache misses)."""
-    n, w = rows.shape
-    for c in range(w):
-        for s in nb.prange(n):
-            scratch[s] = rows[order[s], c]
-        for s in nb.prange(n):
-            rows[s, c] = scratch[s]

@@ -1,0 +1,127 @@
+"""Numba kernels that lay out the large engine's state: the re-sort into cell order, the
+gather of agent-order rows into slot order, the rebuild positions about the flock's centre.
+
+Imported lazily by ``biosteer.simulate.large_engine`` (moved here from
+``biosteer.simulate.large_kernels``, which keeps the neighbours, the law and the step).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from biosteer.neighbours.numba_cache import configure_cache
+
+configure_cache()
+
+import numba as nb  # noqa: E402  (the cache folder must be set before numba is imported)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def permute_rows(rows, order, visited):
+    """Row ``s`` of ``rows`` (n, w) becomes old row ``order[s]``, in place, cycle by cycle:
+    no second copy of the array (``visited`` (n,) bool is scratch)."""
+    n, w = rows.shape
+    visited[:] = False
+    held = np.empty(w, dtype=rows.dtype)
+    for start in range(n):
+        if visited[start]:
+            continue
+        held[:] = rows[start]
+        s = start
+        while True:
+            visited[s] = True
+            src = order[s]
+            if src == start:
+                rows[s, :] = held
+                break
+            rows[s, :] = rows[src, :]
+            s = src
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def renumber(lists, order, inverse):
+    """Slots in ``lists`` renumbered after the permutation ``order`` (new s = old order[s]);
+    ``inverse`` (n,) is scratch of the lists' dtype."""
+    n, m = lists.shape
+    for s in nb.prange(n):
+        inverse[order[s]] = s
+    for s in nb.prange(n):
+        for t in range(m):
+            lists[s, t] = inverse[lists[s, t]]
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def centred(position, centre, out):
+    """``out = position - centre``, subtracted in float64 and stored in ``out``'s dtype
+    (float32: no float64 temporary of the whole flock)."""
+    n, d = position.shape
+    for i in nb.prange(n):
+        for a in range(d):
+            out[i, a] = position[i, a] - centre[a]
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def gather_rows(values, ids, out):
+    """``out[s] = values[ids[s]]``: agent-order rows (n, w) into slot order. A pass of its
+    own: the same random reads inside ``tva_controls`` cost ten times more."""
+    n, w = out.shape
+    if w == 1:
+        # one column (2D): a loop without the inner one runs twice as fast (1.3 vs 2.3 ms
+        # for 10^6 agents)
+        flat_out = out.reshape(n)
+        flat_values = values.reshape(values.shape[0])
+        for s in nb.prange(n):
+            flat_out[s] = flat_values[ids[s]]
+        return
+    if w == 2:
+        # two columns (3D), unrolled for the same reason
+        for s in nb.prange(n):
+            src = ids[s]
+            out[s, 0] = values[src, 0]
+            out[s, 1] = values[src, 1]
+        return
+    for s in nb.prange(n):
+        for b in range(w):
+            out[s, b] = values[ids[s], b]
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def permute_columns(rows, order, scratch):
+    """``permute_rows`` one column at a time through ``scratch`` (n,) (of ``rows``' dtype):
+    the same result, but the reads are independent, so both threads and the memory system
+    work in parallel (the cycle walk is one chain of dependent cache misses)."""
+    n, w = rows.shape
+    for c in range(w):
+        for s in nb.prange(n):
+            scratch[s] = rows[order[s], c]
+        for s in nb.prange(n):
+            rows[s, c] = scratch[s]
+
+
+def resort(tables: Any, lists: Any, order: Any, spares: Any) -> None:
+    """Permute every (n, w) array of ``tables`` in place so that row ``s`` holds old row
+    ``order[s]``, then renumber the slots held in ``lists`` (n, m) (skipped, as any table,
+    when it has not n rows). ``spares``: arrays whose contents may be destroyed; their memory
+    is the scratch, when big enough (no 13 B per agent on top of a huge flock)."""
+    n = order.shape[0]
+
+    def scratch(dtype: Any) -> Any:
+        size = n * np.dtype(dtype).itemsize
+        for spare in spares:
+            if spare.shape[0] == n and spare.nbytes >= size:
+                return spare.reshape(-1).view(np.uint8)[:size].view(dtype)
+        return np.empty(n, dtype=dtype)
+
+    for rows in tables:
+        if rows.shape[0] != n:
+            continue
+        # narrow rows: a column at a time, in parallel (one column of scratch); wide rows
+        # (the lists): the cycle walk, which reads each row once
+        if rows.shape[1] * rows.itemsize <= 32:
+            permute_columns(rows, order, scratch(rows.dtype))
+        else:
+            permute_rows(rows, order, scratch(np.bool_))
+    if lists.shape[0] == n:
+        renumber(lists, order, scratch(lists.dtype))
