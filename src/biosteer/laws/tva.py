@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -179,6 +180,16 @@ def tva_step_controls(state: AgentState, params: TVAParams) -> Controls:
         used[fallback, k] = index[fallback, k]
     theta = contrast(state.tangent, x_n)
     group = communication_groups(used)
+    diagnostics = tva_diagnostics(used, fallback, defined, theta, float(theta.sum()), k,
+                                  group)
+    return Controls(curvature, diagnostics)
+
+
+def tva_diagnostics(used: Any, fallback: Any, defined: Any, theta: Any, flock: float, k: int,
+                    group: Any = None) -> dict[str, Diagnostic]:
+    """The diagnostics of a TVA step (agent order): ``used`` (n, K_max + 1) neighbours (-1 =
+    none), ``fallback``, ``defined``, ``theta`` (n,), ``flock`` = Theta(t), ``k`` in force, and
+    the communication ``group`` (n,) labels when given (0, 1, ...)."""
     diagnostics = {
         "neighbours": Diagnostic(("agent", "k"), used,
                                  {"long_name": "neighbours used (N_i), -1 = none"}),
@@ -187,14 +198,15 @@ def tva_step_controls(state: AgentState, params: TVAParams) -> Controls:
         "heading_defined": Diagnostic(("agent",), defined,
                                       {"long_name": "x_N defined (non-zero mean velocity)"}),
         "contrast": Diagnostic(("agent",), theta, {"long_name": "Theta_i = 1 - x_i . x_N"}),
-        "flock_contrast": Diagnostic((), float(theta.sum()),
-                                     {"long_name": "Theta(t) = sum_i Theta_i"}),
-        "group": Diagnostic(("agent",), group,
-                            {"long_name": "connected component of the symmetrised K-NN graph"}),
-        "n_groups": Diagnostic((), int(group.max()) + 1, {"long_name": "number of groups"}),
-        "k_used": Diagnostic((), k, {"long_name": "neighbourhood size K in force"}),
+        "flock_contrast": Diagnostic((), flock, {"long_name": "Theta(t) = sum_i Theta_i"}),
     }
-    return Controls(curvature, diagnostics)
+    if group is not None:
+        diagnostics["group"] = Diagnostic(
+            ("agent",), group, {"long_name": "connected component of the symmetrised K-NN graph"})
+        diagnostics["n_groups"] = Diagnostic((), int(group.max()) + 1,
+                                             {"long_name": "number of groups"})
+    diagnostics["k_used"] = Diagnostic((), k, {"long_name": "neighbourhood size K in force"})
+    return diagnostics
 
 
 def make_tva(params: TVAParams) -> Law:

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from biosteer.geometry.state import AgentState
 from biosteer.laws.base import Controls, Diagnostic
-from biosteer.laws.tva import TVAParams
+from biosteer.laws.tva import TVAParams, tva_diagnostics
 from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid
 from biosteer.neighbours.knn import check_k, knn
 from biosteer.neighbours.numba_cache import kernel_threads
@@ -429,7 +429,7 @@ class LargeTVA:
                                 dg["chosen"], dg["extra"], dg["theta"], dg["fallback"],
                                 dg["defined"], position, frame, speed, curvature, used, theta,
                                 fallback, defined)
-        diagnostics = _tva_diagnostics(used, fallback, defined, theta, float(theta.sum()), k)
+        diagnostics = tva_diagnostics(used, fallback, defined, theta, float(theta.sum()), k)
         if groups:
             self._add_groups(diagnostics, None)
         return AgentState(position, frame, speed, self.time), Controls(curvature, diagnostics)
@@ -474,7 +474,7 @@ class LargeTVA:
         used[:, :k] = ids[dg["chosen"][rows]]
         extra = dg["extra"][rows]
         used[extra >= 0, k] = ids[extra[extra >= 0]]
-        diagnostics = _tva_diagnostics(used, dg["fallback"][rows], dg["defined"][rows],
+        diagnostics = tva_diagnostics(used, dg["fallback"][rows], dg["defined"][rows],
                                        dg["theta"][rows],
                                        float(dg["summary"]["flock_contrast"]), k)
         if groups:
@@ -482,19 +482,3 @@ class LargeTVA:
         state = AgentState(self.position[slots], self.frames(slots), self.speed[slots],
                            self.time)
         return state, Controls(self.curvature[slots], diagnostics)
-
-
-def _tva_diagnostics(used: Any, fallback: Any, defined: Any, theta: Any, flock: float,
-                     k: int) -> dict[str, Diagnostic]:
-    """``tva_step_controls``'s diagnostics from the engine's arrays (agent order)."""
-    return {
-        "neighbours": Diagnostic(("agent", "k"), used,
-                                 {"long_name": "neighbours used (N_i), -1 = none"}),
-        "fallback": Diagnostic(("agent",), fallback,
-                               {"long_name": "Algorithm 1 used the K+1 neighbourhood"}),
-        "heading_defined": Diagnostic(("agent",), defined,
-                                      {"long_name": "x_N defined (non-zero mean velocity)"}),
-        "contrast": Diagnostic(("agent",), theta, {"long_name": "Theta_i = 1 - x_i . x_N"}),
-        "flock_contrast": Diagnostic((), flock, {"long_name": "Theta(t) = sum_i Theta_i"}),
-        "k_used": Diagnostic((), k, {"long_name": "neighbourhood size K in force"}),
-    }
