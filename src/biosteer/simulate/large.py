@@ -75,9 +75,10 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     from biosteer.neighbours.numba_cache import cached
     from biosteer.simulate import large_kernels as lk
     from biosteer.simulate import large_layout_kernels as lay
+    from biosteer.simulate import large_list_kernels as ll
 
     kernels = [lk.tva_controls, lk.build_lists, lk.exact_step_inplace, lk.scatter_snapshot,
-               lay.permute_columns, lay.permute_rows, lay.renumber, lay.centred]
+               lay.permute_columns, lay.permute_rows, ll.renumber, ll.spill_lists, lay.centred]
     kernels += [gr.label_groups] if groups else []
     if noise:
         from biosteer.simulate import large_noise
@@ -100,6 +101,8 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     engine.compute_controls(keep=True)
     engine.snapshot(groups=groups)
     engine.advance()
+    # every row spilled: the spill table's kernel and paths too
+    engine.store.span, engine.store.share = 1, 1.0
     engine._rebuild(3)
     engine.compute_controls()
     if ism:

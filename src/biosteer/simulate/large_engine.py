@@ -20,6 +20,7 @@ from biosteer.laws.tva import TVAParams, tva_diagnostics
 from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid
 from biosteer.neighbours.knn import check_k, knn
 from biosteer.neighbours.numba_cache import kernel_threads
+from biosteer.simulate.large_lists import CandidateLists
 from biosteer.simulate.speed import ConstantSpeed, SpeedFn, as_speed_fn
 
 FloatArray = NDArray[np.float64]
@@ -55,6 +56,8 @@ class LargeTVA:
     exactly on the rebuild grid (a rescue); the lists are rebuilt when one step needs rescues for
     1/256 of the rows or the rescues since the last rebuild reach n/8. Clustered flocks use a sparse
     grid (see ``biosteer.neighbours.grid``); a flock too crowded even for it uses the KD-tree.
+    The lists are held as int16 offsets from the row's slot, with the few rows that do not
+    fit kept whole (``store``, see ``biosteer.simulate.large_lists``).
 
     Parameters
     ----------
@@ -124,7 +127,7 @@ class LargeTVA:
         # after a re-sort the cells hold consecutive slots: an empty cell_items says so
         self._consecutive: Any = np.empty(0, dtype=self.ids.dtype)
         self.k = params.k_at(self.time)
-        self.lists = np.empty((0, 1), dtype=np.int32)
+        self.store = CandidateLists()
         self.bound = np.empty((0, 2), dtype=np.float32)
         self.tier = 1
         self.ref = np.empty((0, self.dim), dtype=np.float32)
@@ -198,8 +201,8 @@ class LargeTVA:
 
         n = self.n
         lay.resort((self.position, self.frame.reshape(n, -1), self._speed.reshape(-1, 1),
-                    self.ids.reshape(n, 1), self.lists), self.lists, order,
-                   (self.bound, self.expire, self.ref))
+                    self.ids.reshape(n, 1), self.store.lists), order,
+                   (self.bound, self.expire, self.ref), self.store.renumber(order))
 
     def _rebuild(self, k: int) -> None:
         """New candidate lists on a grid of the current positions (or the KD-tree mode)."""
@@ -208,7 +211,8 @@ class LargeTVA:
         from biosteer.simulate import large_layout_kernels as lay
 
         n, m = self.n, self._width(k)
-        same = self.lists.shape == (n, m)
+        store = self.store
+        same = store.fits(n, m)
         # the cell size follows the lists' radius (a sample is enough, and allocates little)
         estimate = None
         outer = self.bound[::64, 1] if same else self.bound[:0, 1]
@@ -221,16 +225,15 @@ class LargeTVA:
         self._kd_tree = grid.crowded
         if grid.crowded:
             self._grid = grid
-            self.lists = np.empty((0, 1), dtype=np.int32)
+            store.clear()
             self._rebuild_due = False
             return
         self._resort(grid.cell_items)
         # after the re-sort the cells hold consecutive slots: keep the grid without its items
         grid = replace(grid, cell_items=self._consecutive)
         self._grid = grid
-        warm = self.lists if same else np.empty((0, m), dtype=np.int32)
         if not same:
-            self.lists = np.empty((n, m), dtype=np.int32)
+            store.allocate(n, m)
         self.bound = np.empty((0, 2), dtype=np.float32)  # freed before its successor
         self.bound = np.empty((n, 2), dtype=np.float32)
         self.tier = self._tier(k, m)
@@ -238,12 +241,19 @@ class LargeTVA:
         # the promises are rebuilt below: their memory marks the warm rows' agents
         if self.expire.shape[0] != n:
             self.expire = np.empty(n, dtype=np.float32)
-        marks = warm.shape[0] > 0 and n < 2**31
-        stamp = self.expire.view(np.int32) if marks else np.empty(0, dtype=np.int32)
-        stamp.fill(-1)
-        lk.build_lists(self.position, self.ids, grid.cell_start, grid.cell_items, grid.cell_key,
-                       grid.table, spec.origin, spec.dims, spec.inv_h, spec.margin, warm,
-                       self.lists, self.tier, self.bound, stamp, gk.n_chunks(n))
+        while True:
+            marks = same and n < 2**31
+            stamp = self.expire.view(np.int32) if marks else np.empty(0, dtype=np.int32)
+            stamp.fill(-1)
+            marked = lk.build_lists(
+                self.position, self.ids, grid.cell_start, grid.cell_items, grid.cell_key,
+                grid.table, spec.origin, spec.dims, spec.inv_h, spec.margin, same, store.lists,
+                store.spill, store.spilled, store.rel, store.span, self.tier, self.bound, stamp,
+                gk.n_chunks(n))
+            # the rows whose offsets do not fit are kept whole; too many: slots, cold
+            if store.store_marked(int(marked), self.position, self.ids, grid):
+                break
+            same = False
         self.ref = np.empty((0, self.dim), dtype=np.float32)
         self._ref_scale = float(np.abs(self.position).max())
         # kept relative to the flock's centre, in float32: a coordinate is held to half an
@@ -272,8 +282,8 @@ class LargeTVA:
         index, _ = knn(position, min(k + 1, n - 1), workers=-1)
         slot_of = np.empty(n, dtype=np.int32)
         slot_of[ids] = np.arange(n, dtype=np.int32)
-        self.lists = np.ascontiguousarray(slot_of[index[ids]])
-        self.tier = self.lists.shape[1]
+        self.store.hold_slots(np.ascontiguousarray(slot_of[index[ids]]))
+        self.tier = self.store.lists.shape[1]
         self.bound = np.full((n, 2), np.inf, dtype=np.float32)
         self.ref = np.empty((0, self.dim), dtype=np.float32)
         self.expire = np.empty(0, dtype=np.float32)
@@ -337,7 +347,8 @@ class LargeTVA:
             lay.gather_rows(self._normals.draw(round(self.time / self.dt)), self.ids, normals)
         spec = grid.spec
         sums = lk.tva_controls(
-            self.position, self.frame, self._speed, self.ids, self.lists, self.tier, self.bound,
+            self.position, self.frame, self._speed, self.ids, self.store.lists,
+            self.store.spill, self.store.spilled, self.store.rel, self.tier, self.bound,
             self.ref, self._centre,
             self.shift, self.dmax, slop, self.expire, self._travel, k, float(self.params.mu),
             float(self.params.fallback_tol), grid.cell_start, grid.cell_items, grid.cell_key,

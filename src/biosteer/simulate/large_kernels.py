@@ -13,8 +13,9 @@ import math
 
 import numpy as np
 
-from biosteer.neighbours.grid_kernels import before, knn_range
+from biosteer.neighbours.grid_kernels import before, dist2, knn_range
 from biosteer.neighbours.numba_cache import configure_cache
+from biosteer.simulate.large_list_kernels import decode, encode, spill_row
 
 configure_cache()
 
@@ -30,27 +31,42 @@ DOWN32 = 1.0 - 2.0**-23
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, dims, inv_h,
-                margin, warm, lists, tier, bound, stamp, nchunk):
-    """Candidate lists: the ``m`` nearest of every slot (``lists`` (n, m), written, sorted)
-    and ``bound`` (n, 2) (float32 or float64), the distances of the ``tier``-th and of the
-    m-th, rounded down (``inf`` when the list holds everyone): every agent outside the
-    first ``tier`` entries is at least ``bound[i, 0]`` away, every agent outside the list
-    at least ``bound[i, 1]``. ``warm`` and ``stamp`` (n,) int scratch, filled with -1 on
-    entry, or empty: see ``knn_range``."""
+                margin, warm, lists, spill, spilled, rel, span, tier, bound, stamp, nchunk):
+    """Candidate lists: the ``m`` nearest of every slot (``lists`` (n, m), written, sorted;
+    offsets or slots, see ``large_list_kernels``) and ``bound`` (n, 2) (float32 or
+    float64), the distances of the ``tier``-th and of the m-th, rounded down (``inf`` when
+    the list holds everyone): every agent outside the first ``tier`` entries is at least
+    ``bound[i, 0]`` away, every agent outside the list at least ``bound[i, 1]``. ``warm``:
+    start from the rows held (with their ``spill``, ``spilled``), as ``knn_range`` does;
+    ``stamp`` (n,) int scratch, filled with -1 on entry, or empty: see ``knn_range``.
+
+    Returns the number of rows marked for spilling (an offset beyond ``span``); their
+    lists are for ``large_list_kernels.spill_lists`` to store.
+    """
     n, d = position.shape
     m = lists.shape[1]
     everyone = m >= n - 1
     nchunk = max(min(n, nchunk), 1)
     per = (n + nchunk - 1) // nchunk
+    marked = np.zeros(nchunk, dtype=np.int64)
     for ch in nb.prange(nchunk):
         i0 = ch * per
         i1 = min(n, i0 + per)
-        knn_range(i0, i1, m, warm, position, ids, cell_start, cell_items, cell_key, table,
-                  origin, dims, inv_h, margin, np.zeros(3), 0.0, lists, np.empty((0, m)), 0,
+        # the chunk's slots, then stored as offsets (a row is read before it is written)
+        found = np.empty((max(i1 - i0, 0), m), dtype=np.int64)
+        for i in range(i0, i1):
+            if warm:
+                decode(lists, spill, spilled, rel, i, found, i - i0)
+            else:
+                found[i - i0, 0] = -1  # searched cold
+        knn_range(i0, i1, m, found, position, ids, cell_start, cell_items, cell_key, table,
+                  origin, dims, inv_h, margin, np.zeros(3), 0.0, found, np.empty((0, m)), i0,
                   stamp)
         for i in range(i0, i1):
+            if not encode(lists, rel, span, i, found, i - i0):
+                marked[ch] += 1
             for col in range(2):
-                j = lists[i, tier - 1] if col == 0 else lists[i, m - 1]
+                j = found[i - i0, tier - 1] if col == 0 else found[i - i0, m - 1]
                 d2 = 0.0
                 for a in range(d):
                     dx = position[i, a] - position[j, a]
@@ -58,10 +74,31 @@ def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, 
                 last = col == 1 or tier == m
                 # rounded down, so that a float32 ``bound`` still bounds (see ``DOWN32``)
                 bound[i, col] = math.inf if everyone and last else math.sqrt(d2) * DOWN32
+    return marked.sum()
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _distances(rows, r, base, lo, hi, x0, x1, x2, position, d2s, sl):
+    """Squared distances from (x0, x1[, x2]) to the slots ``rows[r, lo:hi] + base`` into
+    ``d2s``, the slots into ``sl``; returns whether they are strictly increasing (after
+    ``d2s[lo - 1]``), checked on the way, in registers and without branches. Inlined (numba
+    IR): one copy reads int16 offsets, one int32 slots, neither decodes the row first (a
+    pass of its own cost 5-8 ns per agent-step in 2D)."""
+    prev = d2s[lo - 1] if lo > 0 else -1.0
+    ordered = True
+    for t in range(lo, hi):
+        j = rows[r, t] + base
+        d2 = dist2(position, j, x0, x1, x2)
+        d2s[t] = d2
+        sl[t] = j
+        ordered &= (d2 > prev) & (d2 - prev > 1e-15 * d2)
+        prev = d2
+    return ordered
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, shift, dmax, slop,
+def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, bound, ref,
+                 centre, shift, dmax, slop,
                  expire, travel, k, mu, tol,
                  cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin, curvature,
                  keep, rows, chosen,
@@ -74,7 +111,8 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
         the tangent, is read; the normal is (-x1, x0)); speed : (n,) or (1,) (one speed
         for all), m/s.
     ids : (n,) int, agent indices (break distance ties).
-    lists : (n, m) int slots; the first ``tier`` (>= K + 1) entries are re-sorted in place
+    lists : (n, m) int, with spill (s, m), spilled (s,) and rel: the candidates (see
+        ``large_list_kernels``); the first ``tier`` (>= K + 1) entries are re-sorted in place
         by (distance, id) each step, the others only looked at when those do not suffice.
     bound : (n, 2) float, m: every agent outside the first ``tier`` entries (outside the
         list) was at least ``bound[i, 0]`` (``bound[i, 1]``) from ``i`` at the positions
@@ -121,7 +159,6 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
     nchunk = max(min(n, nchunk), 1)
     per = (n + nchunk - 1) // nchunk
     sums = np.zeros((nchunk, N_SUMS))
-    head = lists[:, :kq]
     # in locals: the loop's stores could alias the arrays, so they would be loaded each time
     cen0, cen1, cen2 = centre[0], centre[1], centre[2]
     sh0, sh1, sh2 = shift[0], shift[1], shift[2]
@@ -130,8 +167,9 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
         i1 = min(n, i0 + per)
         d2s = np.empty(m)
         sl = np.empty(m, dtype=np.int64)
-        wide = np.empty((1, kq), dtype=lists.dtype)
-        no_stamp = np.empty(0, dtype=lists.dtype)
+        wide = np.empty((1, kq), dtype=np.int64)
+        seed = np.empty((1, kq), dtype=np.int64)
+        no_stamp = np.empty(0, dtype=np.int32)
         no_key = np.empty((0, kq))
         acc_contrast = 0.0
         acc_fallback = 0.0
@@ -141,6 +179,8 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
             x0 = position[i, 0]
             x1 = position[i, 1]
             x2 = position[i, 2] if d == 3 else 0.0
+            q = spill_row(lists, spilled, rel, i)
+            base = i if rel else 0
             # the first tier, then (only if it cannot be proven) the whole list; a held row
             # first ranks only its first K + 1 (the rest of its tier is farther, see expire)
             fast = holds and travel < expire[i]
@@ -164,20 +204,10 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
                 # last step's order usually still holds with a margin: checked on the way,
                 # in registers and without branches (the insertion sort's loads and
                 # compares cost 15 ns per agent even on sorted rows)
-                prev = d2s[lo - 1] if lo > 0 else -1.0
-                ordered = True
-                for t in range(lo, hi):
-                    j = lists[i, t]
-                    dx = x0 - position[j, 0]
-                    dy = x1 - position[j, 1]
-                    d2 = dx * dx + dy * dy
-                    if d == 3:
-                        dz = x2 - position[j, 2]
-                        d2 += dz * dz
-                    d2s[t] = d2
-                    sl[t] = j
-                    ordered &= (d2 > prev) & (d2 - prev > 1e-15 * d2)
-                    prev = d2
+                if q < 0:
+                    ordered = _distances(lists, i, base, lo, hi, x0, x1, x2, position, d2s, sl)
+                else:
+                    ordered = _distances(spill, q, 0, lo, hi, x0, x1, x2, position, d2s, sl)
                 # insertion sort by (distance, id): last step's order is almost right, and
                 # ids are only looked up for near ties
                 moved = False
@@ -201,7 +231,10 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
                         moved = True
                 if stage < 2 and moved:
                     for t in range(hi):
-                        lists[i, t] = sl[t]
+                        if q < 0:
+                            lists[i, t] = sl[t] - base
+                        else:
+                            spill[q, t] = sl[t]
                 limit = bound[i, 0 if stage < 2 else 1]
                 if limit == math.inf:
                     proven = True
@@ -226,7 +259,8 @@ def tva_controls(position, frame, speed, ids, lists, tier, bound, ref, centre, s
                 n_unproven += 1.0
                 # the first K + 1 of the list, sorted by their distance now, bound the search
                 # (the whole list's farthest would search twice the area)
-                knn_range(i, i + 1, kq, head, position, ids, cell_start, cell_items, cell_key,
+                decode(lists, spill, spilled, rel, i, seed, 0)
+                knn_range(i, i + 1, kq, seed, position, ids, cell_start, cell_items, cell_key,
                           table, origin, dims, inv_h, margin, shift, dmax + slop, wide, no_key,
                           i, no_stamp)
                 for t in range(kq):

@@ -41,18 +41,6 @@ def permute_rows(rows, order, visited):
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def renumber(lists, order, inverse):
-    """Slots in ``lists`` renumbered after the permutation ``order`` (new s = old order[s]);
-    ``inverse`` (n,) is scratch of the lists' dtype."""
-    n, m = lists.shape
-    for s in nb.prange(n):
-        inverse[order[s]] = s
-    for s in nb.prange(n):
-        for t in range(m):
-            lists[s, t] = inverse[lists[s, t]]
-
-
-@nb.njit(cache=True, parallel=True, error_model="numpy")
 def centred(position, centre, out):
     """``out = position - centre``, subtracted in float64 and stored in ``out``'s dtype
     (float32: no float64 temporary of the whole flock)."""
@@ -100,11 +88,13 @@ def permute_columns(rows, order, scratch):
             rows[s, c] = scratch[s]
 
 
-def resort(tables: Any, lists: Any, order: Any, spares: Any) -> None:
+def resort(tables: Any, order: Any, spares: Any, renumber: Any = None) -> None:
     """Permute every (n, w) array of ``tables`` in place so that row ``s`` holds old row
-    ``order[s]``, then renumber the slots held in ``lists`` (n, m) (skipped, as any table,
-    when it has not n rows). ``spares``: arrays whose contents may be destroyed; their memory
-    is the scratch, when big enough (no 13 B per agent on top of a huge flock)."""
+    ``order[s]`` (skipped, as any table, when it has not n rows), then call ``renumber``
+    with an (n,) scratch of ``order``'s dtype (the lists' slots to renumber, see
+    ``large_list_kernels.renumber``). ``spares``: arrays whose contents may be destroyed;
+    their memory is the scratch, when big enough (no 13 B per agent on top of a huge
+    flock)."""
     n = order.shape[0]
 
     def scratch(dtype: Any) -> Any:
@@ -123,5 +113,5 @@ def resort(tables: Any, lists: Any, order: Any, spares: Any) -> None:
             permute_columns(rows, order, scratch(rows.dtype))
         else:
             permute_rows(rows, order, scratch(np.bool_))
-    if lists.shape[0] == n:
-        renumber(lists, order, scratch(lists.dtype))
+    if renumber is not None:
+        renumber(scratch(order.dtype))

@@ -1,0 +1,118 @@
+"""Numba kernels of the large engine's candidate lists, stored as offsets (2 B an entry).
+
+After the re-sort into cell order an agent's candidates lie a few thousand slots from its
+own (10^6 agents, 2D, uniform: 5,174 at most, measured), so a list entry is kept as the
+candidate's slot minus the row's slot, int16 (``rel``), instead of the slot, int32: 36 B per
+agent less in 2D (m = 18), 44 B in 3D (m = 22). A row with an offset beyond ``span`` is
+*spilled*: its first entry is 0 (no agent lists itself) and its slots are row ``q`` of
+``spill`` (s, m) int32, where ``spilled`` (s,) (sorted) holds the rows' slots. A row whose
+first entry is 0 and that is not spilled is *cold* (not known: only between a re-sort that
+could not renumber it and the rebuild after it). With ``rel`` false the entries are the
+slots themselves and nothing is spilled (the KD-tree mode, and flocks that spill much).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from biosteer.neighbours.grid_kernels import knn_range
+from biosteer.neighbours.numba_cache import configure_cache
+
+configure_cache()
+
+import numba as nb  # noqa: E402  (the cache folder must be set before numba is imported)
+
+#: the largest offset an int16 entry holds
+SPAN = 2**15 - 1
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def spill_row(lists, spilled, rel, i):
+    """Where row ``i``'s slots are: -1 in ``lists``, ``q >= 0`` in ``spill[q]``, -2 cold."""
+    if not rel or lists[i, 0] != 0:
+        return -1
+    q = np.searchsorted(spilled, i)
+    if q < spilled.shape[0] and spilled[q] == i:
+        return q
+    return -2
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def decode(lists, spill, spilled, rel, i, out, r):
+    """The first ``out.shape[1]`` slots of row ``i`` into ``out[r]`` (-1s for a cold row,
+    which ``knn_range`` then searches cold)."""
+    q = spill_row(lists, spilled, rel, i)
+    base = i if rel else 0
+    for t in range(out.shape[1]):
+        if q == -1:
+            out[r, t] = lists[i, t] + base
+        elif q >= 0:
+            out[r, t] = spill[q, t]
+        else:
+            out[r, t] = -1
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def encode(lists, rel, span, i, slots, r):
+    """Store the slots ``slots[r]`` as row ``i``; False (the row marked for spilling, first
+    entry 0) when an offset exceeds ``span``."""
+    m = lists.shape[1]
+    if not rel:
+        for t in range(m):
+            lists[i, t] = slots[r, t]
+        return True
+    for t in range(m):
+        if abs(slots[r, t] - i) > span:
+            lists[i, 0] = 0
+            return False
+    for t in range(m):
+        lists[i, t] = slots[r, t] - i
+    return True
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def spill_lists(rows, position, ids, cell_start, cell_items, cell_key, table, origin, dims,
+                inv_h, margin, spill):
+    """The lists of the slots ``rows`` (s,) (those ``build_lists`` marked), searched cold
+    on the grid, into ``spill`` (s, m)."""
+    m = spill.shape[1]
+    for q in nb.prange(rows.shape[0]):
+        i = rows[q]
+        found = np.empty((1, m), dtype=np.int64)
+        cold = np.empty((0, m), dtype=np.int64)
+        knn_range(i, i + 1, m, cold, position, ids, cell_start, cell_items, cell_key, table,
+                  origin, dims, inv_h, margin, np.zeros(3), 0.0, found, np.empty((0, m)), i,
+                  np.empty(0, dtype=np.int32))
+        for t in range(m):
+            spill[q, t] = found[0, t]
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def renumber(lists, order, inverse, rel, span, spill, spilled):
+    """Slots in the lists renumbered after the permutation ``order`` of their rows (new s =
+    old ``order[s]``; the rows of ``lists`` are permuted already, ``spill`` and ``spilled``
+    not: their slots are renumbered here, and the caller re-sorts them by ``spilled``).
+    ``inverse`` (n,) is scratch of ``order``'s dtype. An offset row whose new offsets exceed
+    ``span`` is left cold."""
+    n, m = lists.shape
+    for s in nb.prange(n):
+        inverse[order[s]] = s
+    for q in nb.prange(spilled.shape[0]):
+        spilled[q] = inverse[spilled[q]]
+        for t in range(m):
+            spill[q, t] = inverse[spill[q, t]]
+    for s in nb.prange(n):
+        if not rel:
+            for t in range(m):
+                lists[s, t] = inverse[lists[s, t]]
+            continue
+        if lists[s, 0] == 0:
+            continue  # spilled (moved with its row) or cold
+        src = order[s]
+        fits = True
+        for t in range(m):
+            v = inverse[src + lists[s, t]] - s
+            fits &= abs(v) <= span
+            lists[s, t] = v
+        if not fits:
+            lists[s, 0] = 0
