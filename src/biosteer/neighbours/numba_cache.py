@@ -1,14 +1,19 @@
 """numba settings for biosteer's kernels: where compiled kernels are cached, and threads.
 
 The grid search and the large-flock engine are compiled with ``cache=True``: a cold compile
-takes tens of seconds, a cached load well under a second. Numba writes the cache next to the
-sources when that folder is writable; otherwise this module points ``NUMBA_CACHE_DIR`` to a
-user cache folder (``$XDG_CACHE_HOME/biosteer/numba`` or ``~/.cache/biosteer/numba``), unless
-the user already chose one. Import this module before numba compiles any biosteer kernel.
+takes tens of seconds, a cached load well under a second. numba checks only the stamp of a
+kernel's own file, while a kernel holds the code of the other modules' kernels it calls: after
+an edit of ``grid_kernels.py`` alone, a cached ``large_kernels.build_lists`` would still run the
+old search (it did, and crashed). So the cache lives in a folder named by a digest of every
+biosteer module that uses numba (``kernel_key``), under ``$XDG_CACHE_HOME/biosteer/numba`` or
+``~/.cache/biosteer/numba``: any edit of any of them starts a fresh folder (a few MB each; old
+ones may be deleted at any time). A ``NUMBA_CACHE_DIR`` the user set is used as it is. Import
+this module before numba compiles any biosteer kernel.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
@@ -21,23 +26,30 @@ SERIAL_BELOW = 20_000
 
 
 def user_cache_dir() -> Path:
-    """The user-level folder for biosteer's numba cache (created on demand)."""
+    """The user-level folder for biosteer's numba caches (created on demand)."""
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "biosteer" / "numba"
 
 
-def configure_cache() -> str | None:
-    """Make sure numba has a writable cache folder; return the one chosen (``None``: in-tree).
+def kernel_key(package_dir: Path | None = None) -> str:
+    """Digest (16 hex digits) of the text of every module of the package (``biosteer``'s
+    folder by default) that mentions numba, with its path in the package."""
+    root = package_dir or Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        text = path.read_bytes()
+        if b"numba" in text:
+            digest.update(path.relative_to(root).as_posix().encode() + b"\0" + text)
+    return digest.hexdigest()[:16]
 
-    Only acts when ``NUMBA_CACHE_DIR`` is unset and the package folder is not writable.
-    """
+
+def configure_cache() -> str:
+    """Point numba's cache at the folder of the current kernels (see the module notes) and
+    return it; a ``NUMBA_CACHE_DIR`` already set is returned as it is."""
     chosen = os.environ.get("NUMBA_CACHE_DIR")
     if chosen:
         return chosen
-    package_dir = Path(__file__).resolve().parent
-    if os.access(package_dir, os.W_OK):
-        return None
-    folder = user_cache_dir()
+    folder = user_cache_dir() / kernel_key()
     folder.mkdir(parents=True, exist_ok=True)
     os.environ["NUMBA_CACHE_DIR"] = str(folder)
     # numba reads the variable when it is imported: update a config that is already loaded
