@@ -121,6 +121,7 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
     noisy = LargeTVA(initial, params, dt, noise=0.05, seed=1)
     quiet.step()
     noisy.step()
+    quiet.rebuilds = noisy.rebuilds = 0
     t_quiet = t_noisy = 0.0
     for _ in range(max(steps // 5, 2)):
         for eng, acc in ((quiet, 0), (noisy, 1)):
@@ -130,6 +131,8 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
             took = time.perf_counter() - t0
             t_quiet, t_noisy = (t_quiet + took, t_noisy) if acc == 0 else (t_quiet,
                                                                             t_noisy + took)
+    # a rebuild costs ~20 steps: one more in either window moves the ratio by tens of %
+    noise_rebuilds = [quiet.rebuilds, noisy.rebuilds]
     del quiet, noisy
     state = initial
     reference_step(state, params, dt)
@@ -142,6 +145,7 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
             "first_step_ns": t_first / n * 1e9, "ref_ns": t_ref / n * 1e9,
             "peak_bytes_per_agent": peak / n, "steps": steps, "ref_steps": ref_steps,
             "groups_ns_per_agent": t_groups / n * 1e9, "noise_overhead": t_noisy / t_quiet - 1,
+            "noise_rebuilds": noise_rebuilds,
             "load": os.getloadavg()[0]}
 
 
@@ -244,8 +248,9 @@ def run_all() -> None:
                       f"({r['engine_cpu_ns']:.1f} CPU), reference {r['ref_ns']:.0f} ns, "
                       f"{r['ref_ns'] / r['engine_ns']:.1f}x, {r['peak_bytes_per_agent']:.0f} "
                       f"B/agent, groups {r['groups_ns_per_agent'] * r['n'] * 1e-6:.0f} ms, noise "
-                      f"+{100 * r['noise_overhead']:.1f}%, rebuilds {r['rebuilds']}, "
-                      f"load {r['load']:.2f}", flush=True)
+                      f"+{100 * r['noise_overhead']:.1f}% (rebuilds without / with noise "
+                      f"{r['noise_rebuilds'][0]} / {r['noise_rebuilds'][1]}), rebuilds "
+                      f"{r['rebuilds']}, load {r['load']:.2f}", flush=True)
     # how the step scales with threads: the same cases on one thread
     for d in (2, 3):
         one = run_subprocess_case(1_000_000, d, 7, "uniform", threads=1)
