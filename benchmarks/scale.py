@@ -13,7 +13,10 @@ Usage::
 Every case runs in its own subprocess, so that its peak memory is its own: ``peak B/agent`` is the
 peak of the memory allocated while the engine is created and stepped (tracemalloc, which sees
 numpy's and the engine's buffers), divided by n; the initial state the caller holds and the recorded
-history (none here) are not counted. ``engine ns`` is wall time per agent-step, ``cpu ns`` the CPU
+history (none here) are not counted. ``engine ns`` is wall time per agent-step (``median step``:
+the median of the timed steps' wall times, printed beside it because bursts of time stolen from
+this VM move the mean by tens of percent between runs; the targets are checked on the mean),
+``cpu ns`` the CPU
 time of all threads (robust when other work shares the cores; on an idle 2-core machine wall is
 about half of it); ``1st step`` is the cold first step (lists built from scratch); ``rebuilds``
 counts list rebuilds during the timed steps. The flock: n agents uniform in a square / cube of
@@ -90,8 +93,11 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
     engine.rebuilds = 0
     t0 = time.perf_counter()
     c0 = time.process_time()
+    each = []
     for _ in range(steps):
+        t1 = time.perf_counter()
         engine.step()
+        each.append(time.perf_counter() - t1)
     t_engine = (time.perf_counter() - t0) / steps
     c_engine = (time.process_time() - c0) / steps
     rebuilds = engine.rebuilds
@@ -141,6 +147,7 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
         state = reference_step(state, params, dt)
     t_ref = (time.perf_counter() - t0) / ref_steps
     return {"n": n, "d": d, "k": k, "engine_ns": t_engine / n * 1e9,
+            "engine_median_ns": float(np.median(each)) / n * 1e9,
             "engine_cpu_ns": c_engine / n * 1e9, "rebuilds": rebuilds,
             "first_step_ns": t_first / n * 1e9, "ref_ns": t_ref / n * 1e9,
             "peak_bytes_per_agent": peak / n, "steps": steps, "ref_steps": ref_steps,
@@ -245,7 +252,8 @@ def run_all() -> None:
             if r is not None:
                 cases[layout, d] = r
                 print(f"{layout:>8} d={d}: {r['engine_ns']:.1f} ns per agent-step "
-                      f"({r['engine_cpu_ns']:.1f} CPU), reference {r['ref_ns']:.0f} ns, "
+                      f"({r['engine_cpu_ns']:.1f} CPU, median step {r['engine_median_ns']:.1f}),"
+                      f" reference {r['ref_ns']:.0f} ns, "
                       f"{r['ref_ns'] / r['engine_ns']:.1f}x, {r['peak_bytes_per_agent']:.0f} "
                       f"B/agent, groups {r['groups_ns_per_agent'] * r['n'] * 1e-6:.0f} ms, noise "
                       f"+{100 * r['noise_overhead']:.1f}% (rebuilds without / with noise "
@@ -284,6 +292,8 @@ def run_all() -> None:
         u = cases.get(("uniform", d))
         c = cases.get(("clusters", d))
         add(f"{d}D ns per agent-step", u["engine_ns"] if u else None, ".1f", ns_target)
+        add(f"{d}D   (median step, for the spread)", u["engine_median_ns"] if u else None,
+            ".1f", ns_target)
         add(f"{d}D ratio to the reference", u["ref_ns"] / u["engine_ns"] if u else None, ".1f",
             ratio_target, below=False)
         add(f"{d}D peak B per agent", u["peak_bytes_per_agent"] if u else None, ".0f",
