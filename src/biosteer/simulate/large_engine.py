@@ -280,9 +280,7 @@ class LargeTVA:
         position = np.empty_like(self.position)
         position[ids] = self.position
         index, _ = knn(position, min(k + 1, n - 1), workers=-1)
-        slot_of = np.empty(n, dtype=np.int32)
-        slot_of[ids] = np.arange(n, dtype=np.int32)
-        self.store.hold_slots(np.ascontiguousarray(slot_of[index[ids]]))
+        self.store.hold_slots(np.ascontiguousarray(self._slots_of(index[ids])))
         self.tier = self.store.lists.shape[1]
         self.bound = np.full((n, 2), np.inf, dtype=np.float32)
         self.ref = np.empty((0, self.dim), dtype=np.float32)

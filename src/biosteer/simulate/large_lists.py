@@ -18,11 +18,11 @@ SPILL_SHARE = 1 / 8
 class CandidateLists:
     """The lists (n, m) of the large engine, with their spilled rows.
 
-    ``lists`` are int16 offsets (``rel``) or int32 slots; ``spill`` (s, m) int32 and
-    ``spilled`` (s,) hold the rows whose offsets do not fit ``span``. New lists are offsets
-    while ``offsets`` holds (cleared for good by a rebuild that spills more than ``share``
-    of the rows); the KD-tree mode hands in slots. ``span`` and ``share`` below their
-    defaults make small flocks spill (tests, the kernels' warm-up).
+    ``lists`` are int16 offsets (``rel``) or int32 slots; ``spill`` (s, m) and ``spilled``
+    (s,) (slots, of the agent ids' dtype) hold the rows whose offsets do not fit ``span``.
+    New lists are offsets while ``offsets`` holds (cleared for good by a rebuild that spills
+    more than ``share`` of the rows); the KD-tree mode hands in slots. ``span`` and
+    ``share`` below their defaults make small flocks spill (tests, the kernels' warm-up).
     """
 
     def __init__(self, span: int | None = None, share: float = SPILL_SHARE) -> None:
@@ -91,8 +91,9 @@ class CandidateLists:
             self.offsets = False
             self.allocate(n, m)
             return False
-        rows = np.flatnonzero(self.lists[:, 0] == 0).astype(np.int32)
-        spill = np.empty((rows.size, m), dtype=np.int32)
+        # slots as wide as the agent ids (int64 from 2^31 agents)
+        rows = np.flatnonzero(self.lists[:, 0] == 0).astype(ids.dtype)
+        spill = np.empty((rows.size, m), dtype=ids.dtype)
         spec = grid.spec
         ll.spill_lists(rows, position, ids, grid.cell_start, grid.cell_items, grid.cell_key,
                        grid.table, spec.origin, spec.dims, spec.inv_h, spec.margin, spill)
