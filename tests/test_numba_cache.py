@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -71,3 +72,16 @@ def test_a_cache_folder_the_user_chose_is_kept(tmp_path: Path) -> None:
     assert Path(folder) == mine
     assert any("groups_kernels.label_groups" in p.name for p in mine.rglob("*.nbi"))
     assert not (tmp_path / "biosteer").exists()
+
+
+def test_an_unwritable_cache_home_caches_in_the_temporary_folder(tmp_path: Path) -> None:
+    """Containers and cluster nodes often mount the home read-only: the kernels are then
+    cached under the temporary folder (per user), and the run goes on. (The cache home is a
+    file here: a read-only folder would not stop root.)"""
+    blocked = tmp_path / "blocked"
+    blocked.write_text("not a folder")
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    folder, key = run_child(blocked, {"TMPDIR": str(temp)}).split()
+    assert Path(folder) == temp / f"biosteer-numba-{os.getuid()}" / key
+    assert any("groups_kernels.label_groups" in p.name for p in Path(folder).rglob("*.nbi"))

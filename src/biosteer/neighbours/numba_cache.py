@@ -6,15 +6,17 @@ kernel's own file, while a kernel holds the code of the other modules' kernels i
 an edit of ``grid_kernels.py`` alone, a cached ``large_kernels.build_lists`` would still run the
 old search (it did, and crashed). So the cache lives in a folder named by a digest of every
 biosteer module that uses numba (``kernel_key``), under ``$XDG_CACHE_HOME/biosteer/numba`` or
-``~/.cache/biosteer/numba``: any edit of any of them starts a fresh folder (a few MB each; old
-ones may be deleted at any time). A ``NUMBA_CACHE_DIR`` the user set is used as it is. Import
-this module before numba compiles any biosteer kernel.
+``~/.cache/biosteer/numba`` (the temporary folder where that is not writable): any edit of any
+of them starts a fresh folder (a few MB each; old ones may be deleted at any time). A
+``NUMBA_CACHE_DIR`` the user set is used as it is. Import this module before numba compiles any
+biosteer kernel.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import tempfile
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -49,8 +51,19 @@ def configure_cache() -> str:
     chosen = os.environ.get("NUMBA_CACHE_DIR")
     if chosen:
         return chosen
-    folder = user_cache_dir() / kernel_key()
-    folder.mkdir(parents=True, exist_ok=True)
+    key = kernel_key()
+    # a read-only home (containers, cluster nodes): the temporary folder, per user
+    for base in (user_cache_dir(), Path(tempfile.gettempdir()) / f"biosteer-numba-{os.getuid()}"):
+        folder = base / key
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(folder, os.W_OK):
+            break
+    else:
+        raise OSError(f"numba cache: neither {user_cache_dir()} nor the temporary folder is "
+                      "writable; set NUMBA_CACHE_DIR to a writable folder")
     os.environ["NUMBA_CACHE_DIR"] = str(folder)
     # numba reads the variable when it is imported: update a config that is already loaded
     import sys
