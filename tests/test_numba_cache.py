@@ -85,3 +85,26 @@ def test_an_unwritable_cache_home_caches_in_the_temporary_folder(tmp_path: Path)
     folder, key = run_child(blocked, {"TMPDIR": str(temp)}).split()
     assert Path(folder) == temp / f"biosteer-numba-{os.getuid()}" / key
     assert any("groups_kernels.label_groups" in p.name for p in Path(folder).rglob("*.nbi"))
+
+
+def test_prune_keeps_the_recent_key_folders_and_deletes_the_idle_rest(tmp_path: Path) -> None:
+    import time
+
+    now = time.time()
+    keys = [f"{i:016x}" for i in range(12)]
+    for age, key in enumerate(keys):  # folder i last used i days ago
+        (tmp_path / key).mkdir()
+        (tmp_path / key / "kernel.nbi").write_bytes(b"x")
+        os.utime(tmp_path / key, (now - age * 86400 - 60, now - age * 86400 - 60))
+    (tmp_path / "notes").mkdir()  # not a key folder: never touched
+    os.utime(tmp_path / "notes", (now - 30 * 86400, now - 30 * 86400))
+    current = tmp_path / keys[11]  # the oldest, in use again
+    gone = numba_cache.prune(current, keep=4, idle_s=86400)
+    # kept: the one in use, the 3 most recently used others (0: used a minute ago, 1, 2);
+    # deleted: the rest, all idle for more than a day
+    assert sorted(p.name for p in gone) == keys[3:11]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [*keys[:3], keys[11], "notes"]
+    # folders used within the day are kept even beyond ``keep``
+    assert numba_cache.prune(tmp_path / keys[1], keep=1, idle_s=86400) == [
+        tmp_path / keys[2]]
+    assert (tmp_path / keys[0]).is_dir()

@@ -7,9 +7,9 @@ an edit of ``grid_kernels.py`` alone, a cached ``large_kernels.build_lists`` wou
 old search (it did, and crashed). So the cache lives in a folder named by a digest of every
 biosteer module that uses numba (``kernel_key``), under ``$XDG_CACHE_HOME/biosteer/numba`` or
 ``~/.cache/biosteer/numba`` (the temporary folder where that is not writable): any edit of any
-of them starts a fresh folder (a few MB each; old ones may be deleted at any time). A
-``NUMBA_CACHE_DIR`` the user set is used as it is. Import this module before numba compiles any
-biosteer kernel.
+of them starts a fresh folder (a few MB each; beyond the 8 most recently used, those idle for a
+day are deleted, see ``prune``). A ``NUMBA_CACHE_DIR`` the user set is used as it is. Import
+this module before numba compiles any biosteer kernel.
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ from typing import Any
 #: flocks smaller than this run the kernels on one thread: waking the other threads costs
 #: more than it saves (up to milliseconds per kernel when the cores are shared)
 SERIAL_BELOW = 20_000
+#: key folders of the cache kept (the most recently used), see ``prune``
+KEEP_FOLDERS = 8
 
 
 def user_cache_dir() -> Path:
@@ -43,6 +45,35 @@ def kernel_key(package_dir: Path | None = None) -> str:
         if b"numba" in text:
             digest.update(path.relative_to(root).as_posix().encode() + b"\0" + text)
     return digest.hexdigest()[:16]
+
+
+def prune(current: Path, keep: int = KEEP_FOLDERS, idle_s: float = 86400.0) -> list[Path]:
+    """Mark the key folder ``current`` as used now and delete its sibling key folders beyond
+    the ``keep`` most recently used that have not been used for ``idle_s`` seconds (each
+    edit of a kernel module leaves one behind). Returns the folders deleted. Every process
+    that starts with a folder marks it, so only a process running for over ``idle_s`` while
+    ``keep`` newer keys appeared can lose its folder; numba then compiles again."""
+    import re
+    import shutil
+    import time
+
+    try:
+        os.utime(current)
+        others = [p for p in current.parent.iterdir()
+                  if p != current and p.is_dir() and re.fullmatch(r"[0-9a-f]{16}", p.name)]
+        by_use = sorted(others, key=lambda p: p.stat().st_mtime, reverse=True)
+    except OSError:
+        return []
+    now = time.time()
+    gone = []
+    for old in by_use[max(keep - 1, 0):]:
+        try:
+            if now - old.stat().st_mtime > idle_s:
+                shutil.rmtree(old, ignore_errors=True)
+                gone.append(old)
+        except OSError:
+            continue
+    return gone
 
 
 def configure_cache() -> str:
@@ -64,6 +95,7 @@ def configure_cache() -> str:
     else:
         raise OSError(f"numba cache: neither {user_cache_dir()} nor the temporary folder is "
                       "writable; set NUMBA_CACHE_DIR to a writable folder")
+    prune(folder)
     os.environ["NUMBA_CACHE_DIR"] = str(folder)
     # numba reads the variable when it is imported: update a config that is already loaded
     import sys
