@@ -27,6 +27,8 @@ from typing import Any
 SERIAL_BELOW = 20_000
 #: key folders of the cache kept (the most recently used), see ``prune``
 KEEP_FOLDERS = 8
+#: hex digits of a key folder's name (``kernel_key``)
+KEY_DIGITS = 16
 
 
 def user_cache_dir() -> Path:
@@ -36,15 +38,15 @@ def user_cache_dir() -> Path:
 
 
 def kernel_key(package_dir: Path | None = None) -> str:
-    """Digest (16 hex digits) of the text of every module of the package (``biosteer``'s
-    folder by default) that mentions numba, with its path in the package."""
+    """Digest (``KEY_DIGITS`` hex digits) of the text of every module of the package
+    (``biosteer``'s folder by default) that mentions numba, with its path in the package."""
     root = package_dir or Path(__file__).resolve().parents[1]
     digest = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
         text = path.read_bytes()
         if b"numba" in text:
             digest.update(path.relative_to(root).as_posix().encode() + b"\0" + text)
-    return digest.hexdigest()[:16]
+    return digest.hexdigest()[:KEY_DIGITS]
 
 
 def prune(current: Path, keep: int = KEEP_FOLDERS, idle_s: float = 86400.0) -> list[Path]:
@@ -59,8 +61,9 @@ def prune(current: Path, keep: int = KEEP_FOLDERS, idle_s: float = 86400.0) -> l
 
     try:
         os.utime(current)
+        name = re.compile(f"[0-9a-f]{{{KEY_DIGITS}}}")
         others = [p for p in current.parent.iterdir()
-                  if p != current and p.is_dir() and re.fullmatch(r"[0-9a-f]{16}", p.name)]
+                  if p != current and p.is_dir() and name.fullmatch(p.name)]
         by_use = sorted(others, key=lambda p: p.stat().st_mtime, reverse=True)
     except OSError:
         return []

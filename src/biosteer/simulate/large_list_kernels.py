@@ -5,10 +5,11 @@ own (10^6 agents, 2D, uniform: 5,174 at most, measured), so a list entry is kept
 candidate's slot minus the row's slot, int16 (``rel``), instead of the slot, int32: 36 B per
 agent less in 2D (m = 18), 44 B in 3D (m = 22). A row with an offset beyond ``span`` is
 *spilled*: its first entry is 0 (no agent lists itself) and its slots are row ``q`` of
-``spill`` (s, m) int32, where ``spilled`` (s,) (sorted) holds the rows' slots. A row whose
-first entry is 0 and that is not spilled is *cold* (not known: only between a re-sort that
-could not renumber it and the rebuild after it). With ``rel`` false the entries are the
-slots themselves and nothing is spilled (the KD-tree mode, and flocks that spill much).
+``spill`` (s, m) (slots, of the agent ids' dtype), where ``spilled`` (s,) (sorted) holds the
+rows' slots. A row whose first entry is 0 and that is not spilled is *cold* (not known: only
+between a re-sort that could not renumber it and the rebuild after it). With ``rel`` false the
+entries are the slots themselves and nothing is spilled (the KD-tree mode, and flocks that
+spill much).
 """
 
 from __future__ import annotations
@@ -21,9 +22,6 @@ from biosteer.neighbours.numba_cache import configure_cache
 configure_cache()
 
 import numba as nb  # noqa: E402  (the cache folder must be set before numba is imported)
-
-#: the largest offset an int16 entry holds
-SPAN = 2**15 - 1
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")

@@ -13,6 +13,8 @@ import numpy as np
 #: a flock whose rebuild spills more than this share of its rows holds slots from then on
 #: (at that point the spill table costs more than the int16 offsets save)
 SPILL_SHARE = 1 / 8
+#: the largest offset an int16 entry holds
+SPAN = 2**15 - 1
 
 
 class CandidateLists:
@@ -26,8 +28,6 @@ class CandidateLists:
     """
 
     def __init__(self, span: int | None = None, share: float = SPILL_SHARE) -> None:
-        from biosteer.simulate.large_list_kernels import SPAN
-
         self.span = SPAN if span is None else int(span)
         if not 0 < self.span <= SPAN:
             raise ValueError(f"span: must be in 1..{SPAN}, got {self.span}")
