@@ -93,7 +93,7 @@ def test_one_speed_for_all_is_held_once_and_2d_keeps_the_tangent(d: int) -> None
     params = TVAParams(k=3, mu=1.0)
     engine = LargeTVA(initial, params, 0.04)
     assert engine._speed.shape == (1,)
-    assert engine.frame.shape == ((50, 1, 2) if d == 2 else (50, 3, 3))
+    assert engine.frame.shape == ((50, 1, 2) if d == 2 else (50, 1, 4))
     np.testing.assert_array_equal(engine.speed, initial.speed)
     ref = simulate(make_tva(params), initial, dt=0.04, steps=120, record_every=20)
     out = run_large_tva(initial, params, dt=0.04, steps=120, record_every=20, list_size=4)
@@ -114,18 +114,54 @@ def test_one_speed_for_all_is_held_once_and_2d_keeps_the_tangent(d: int) -> None
 def test_subnormal_turn_is_a_straight_step() -> None:
     """A turning angle so small that its half underflows to 0 (the smallest subnormal) is a
     straight step, not 0 / 0 (a 10^5-agent run went NaN at step 205 and hung the rebuild)."""
+    from biosteer.simulate import large_frame_kernels as fk
     from biosteer.simulate import large_kernels as lk
 
     for d in (2, 3):
         position = np.zeros((1, d))
-        frame = np.eye(d)[None].copy()
+        # as the engine keeps it: the tangent in 2D, the quaternion in 3D
+        frame = np.eye(d)[None, :1].copy() if d == 2 else fk.quaternions(np.eye(3)[None])
         curvature = np.full((1, d - 1), 5e-324)
         far = lk.exact_step_inplace(position, frame, np.ones(1), curvature, 1.0,
                                     np.zeros((0, d), dtype=np.float32), np.zeros(3),
                                     np.zeros(3), 1)
         assert np.isfinite(far)
         np.testing.assert_allclose(position[0], np.eye(d)[0], atol=1e-15)
-        np.testing.assert_allclose(frame[0], np.eye(d), atol=1e-15)
+        np.testing.assert_allclose(fk.whole_frames(frame, d)[0], np.eye(d), atol=1e-15)
+
+
+def test_3d_frames_are_held_as_quaternions_and_other_frames_are_refused() -> None:
+    """A 3D frame is held as its unit quaternion (32 B, not 72): the frames come back to
+    round-off, the step equals ``exact_step``'s to round-off (a few ulps a step), and a frame
+    that is no rotation (left-handed, sheared) is refused by name."""
+    from biosteer.geometry import exact_step
+
+    rng = np.random.default_rng(11)
+    n = 400
+    frame = random_frames(n, 3, rng)
+    # near the four branches of the conversion: turns by about pi about x, y and z, and none
+    for a, axis in enumerate(np.eye(3)):
+        turned = np.eye(3) - 2.0 * (np.eye(3) - np.outer(axis, axis))
+        frame[a] = turned @ (np.eye(3) + 1e-9 * np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 0]]))
+    frame[3] = np.eye(3)
+    initial = AgentState(rng.uniform(0, 5, (n, 3)), frame, rng.uniform(0.02, 0.1, n))
+    engine = LargeTVA(initial, TVAParams(k=4, mu=1.0), 0.04)
+    slot_of = np.argsort(engine.ids)
+    assert np.abs(engine.frames()[slot_of] - frame).max() < 1e-15
+    engine.compute_controls()  # re-sorts the slots
+    slot_of = np.argsort(engine.ids)
+    curvature = engine.curvature[slot_of].copy()
+    engine.advance()
+    position, expected = exact_step(initial.position, frame, initial.speed, curvature, 0.04)
+    assert np.abs(engine.frames()[slot_of] - expected).max() < 4e-15
+    assert np.abs(engine.position[slot_of] - position).max() < 4e-15
+    left = frame.copy()
+    left[:, 2] *= -1.0
+    sheared = frame.copy()
+    sheared[7, 0] *= 1.001
+    for bad in (left, sheared):
+        with pytest.raises(ValueError, match=r"initial\.frame: expected right-handed"):
+            LargeTVA(AgentState(initial.position, bad, initial.speed), TVAParams(k=4), 0.04)
 
 
 def test_algorithm_1_fallback_matches() -> None:

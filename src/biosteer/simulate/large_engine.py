@@ -73,10 +73,14 @@ class LargeTVA:
         step ``round(t / dt)``; the same numbers, see ``biosteer.simulate.large_noise``).
     seed : int, the run's seed (for the noise).
     own : bool, take over ``initial``'s arrays (float64, contiguous) instead of copying them:
-        they are then overwritten, and a huge flock is not held twice.
+        they are then overwritten, and a huge flock is not held twice (in 3D the frames are
+        not: they are held as quaternions).
 
-    State (slot order): ``position`` (n, d); ``frame`` the frame rows kept, (n, 1, 2) in 2D
-    (the tangent; the normal is (-x1, x0), see ``frames``) or (n, 3, 3); ``speed`` (n,).
+    State (slot order): ``position`` (n, d); ``frame`` what is kept of the frames, (n, 1, 2)
+    in 2D (the tangent; the normal is (-x1, x0)) or (n, 1, 4) in 3D (the unit quaternion,
+    see ``biosteer.simulate.large_frame_kernels``: 32 B per agent instead of 72; the rows
+    agree with ``simulate``'s to round-off, no longer bit for bit); ``frames`` gives whole
+    frames; ``speed`` (n,).
     """
 
     def __init__(self, initial: AgentState, params: TVAParams, dt: float, speed: object = None,
@@ -108,7 +112,11 @@ class LargeTVA:
         # (-x1, x0) of the turned tangent (same products, summed in either order), so it is
         # rebuilt from it bit for bit (16 B per agent less). Taken over (``own``), the
         # caller's (n, 2, 2) array is used as it is, and its normal row goes stale.
-        if self.dim == 2 and not own:
+        if self.dim == 3:
+            from biosteer.simulate.large_frame_kernels import quaternions
+
+            self.frame = quaternions(initial.frame)
+        elif not own:
             self.frame = np.array(initial.frame[:, :1], dtype=np.float64, order="C")
         else:
             self.frame = take(initial.frame)
@@ -166,16 +174,11 @@ class LargeTVA:
 
     def frames(self, slots: Any = None) -> FloatArray:
         """(n, d, d) float, rows x, y[, z], of every slot (or of ``slots``): in 2D the
-        normal is made from the kept tangent, ``(-x1, x0)``."""
-        kept = self.frame if slots is None else self.frame[slots]
-        if self.dim == 3:
-            return np.array(kept)
-        tangent = kept[:, 0]
-        out = np.empty((tangent.shape[0], 2, 2))
-        out[:, 0] = tangent
-        out[:, 1, 0] = -tangent[:, 1]
-        out[:, 1, 1] = tangent[:, 0]
-        return out
+        normal is made from the kept tangent, ``(-x1, x0)``; in 3D the rows from the
+        quaternion."""
+        from biosteer.simulate.large_frame_kernels import whole_frames
+
+        return whole_frames(self.frame, self.dim, slots)
 
     def _speed_at(self, t: float) -> FloatArray:
         if self._speed_fn is None:

@@ -105,8 +105,8 @@ class LargeISM:
 
     @property
     def frame(self) -> FloatArray:
-        """The kept frame rows in slot order (see ``LargeTVA.frame``: (n, 1, 2), the tangent,
-        in 2D; (n, 3, 3) in 3D); ``frames()`` gives whole frames."""
+        """The kept frames in slot order (see ``LargeTVA.frame``: (n, 1, 2), the tangent,
+        in 2D; (n, 1, 4), the quaternion, in 3D); ``frames()`` gives whole frames."""
         return self.tva.frame
 
     def frames(self, slots: Any = None) -> FloatArray:

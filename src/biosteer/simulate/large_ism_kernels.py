@@ -18,6 +18,7 @@ configure_cache()
 
 import numba as nb  # noqa: E402  (the cache folder must be set before numba is imported)
 
+from biosteer.simulate.large_frame_kernels import normals, tangent  # noqa: E402
 from biosteer.simulate.large_kernels import scatter_state_row  # noqa: E402
 
 
@@ -28,8 +29,8 @@ def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, 
 
     Parameters
     ----------
-    frame : (n, r, d) float and speed : (n,) or (1,) float, m/s, as ``LargeTVA`` keeps
-        them (see ``biosteer.simulate.large_kernels.tva_controls``).
+    frame : (n, 1, 2) or (n, 1, 4) float and speed : (n,) or (1,) float, m/s, as
+        ``LargeTVA`` keeps them (see ``biosteer.simulate.large_kernels.tva_controls``).
     chosen : (n, K) int, slots of the K nearest of each slot, nearest first.
     spin : (n, d - 1) float, the spin w (chi rad/s), advanced in place over the step.
     kicks : (n, d - 1) standard normals in slot order, or (0, d - 1): the noise impulse is
@@ -47,7 +48,7 @@ def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, 
     -------
     (nchunk,) float, the contrast summed over each chunk.
     """
-    n, d = frame.shape[0], frame.shape[2]
+    n, d = frame.shape[0], curvature.shape[1] + 1
     sp = 1 if speed.shape[0] == n else 0
     k = chosen.shape[1]
     noisy = kicks.shape[0] == n
@@ -63,17 +64,27 @@ def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, 
             s2 = 0.0
             for t in range(k):
                 j = chosen[i, t]
-                s0 += frame[j, 0, 0]
-                s1 += frame[j, 0, 1]
                 if d == 3:
-                    s2 += frame[j, 0, 2]
+                    f0, f1, f2 = tangent(frame, j)
+                    s0 += f0
+                    s1 += f1
+                    s2 += f2
+                else:
+                    s0 += frame[j, 0, 0]
+                    s1 += frame[j, 0, 1]
             nu_i = speed[i * sp]
+            if d == 3:
+                t0, t1, t2 = tangent(frame, i)
+                y0, y1, y2, z0, z1, z2 = normals(frame, i)
+            else:
+                t0, t1, t2 = frame[i, 0, 0], frame[i, 0, 1], 0.0
+                y0 = y1 = y2 = z0 = z1 = z2 = 0.0
             for b in range(d - 1):
                 if d == 3:
-                    proj = (frame[i, 1 + b, 0] * s0 + frame[i, 1 + b, 1] * s1
-                            + frame[i, 1 + b, 2] * s2)
+                    proj = (y0 * s0 + y1 * s1 + y2 * s2 if b == 0
+                            else z0 * s0 + z1 * s1 + z2 * s2)
                 else:
-                    proj = -frame[i, 0, 1] * s0 + frame[i, 0, 0] * s1
+                    proj = -t1 * s0 + t0 * s1
                 force = coupling * proj
                 w = spin[i, b]
                 if noisy:
@@ -87,9 +98,9 @@ def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, 
                 curvature[i, b] = c
             norm = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
             scale = norm if norm > 0 else 1.0
-            dot = frame[i, 0, 0] * (s0 / scale) + frame[i, 0, 1] * (s1 / scale)
+            dot = t0 * (s0 / scale) + t1 * (s1 / scale)
             if d == 3:
-                dot += frame[i, 0, 2] * (s2 / scale)
+                dot += t2 * (s2 / scale)
             theta[i] = 1.0 - dot
             acc += theta[i]
         sums[ch] = acc

@@ -15,6 +15,7 @@ import numpy as np
 
 from biosteer.neighbours.grid_kernels import before, dist2, knn_range
 from biosteer.neighbours.numba_cache import configure_cache
+from biosteer.simulate.large_frame_kernels import normals, tangent, turn, write_frame
 from biosteer.simulate.large_list_kernels import decode, encode, spill_row
 
 configure_cache()
@@ -107,9 +108,9 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
 
     Parameters
     ----------
-    position : (n, d) float, m; frame : (n, r, d) float, rows x, y[, z] (2D: only row 0,
-        the tangent, is read; the normal is (-x1, x0)); speed : (n,) or (1,) (one speed
-        for all), m/s.
+    position : (n, d) float, m; frame : (n, 1, 2) float, the tangent (the normal is
+        (-x1, x0)), or (n, 1, 4) in 3D, the frame's quaternion (see
+        ``large_frame_kernels``); speed : (n,) or (1,) (one speed for all), m/s.
     ids : (n,) int, agent indices (break distance ties).
     lists : (n, m) int, with spill (s, m), spilled (s,) and rel: the candidates (see
         ``large_list_kernels``); the first ``tier`` (>= K + 1) entries are re-sorted in place
@@ -275,10 +276,14 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                 for t in range(width):
                     j = sl[t]
                     nu = speed[j] if sp else speed[0]
-                    v0 += nu * frame[j, 0, 0]
-                    v1 += nu * frame[j, 0, 1]
                     if d == 3:
-                        v2 += nu * frame[j, 0, 2]
+                        f0, f1, f2 = tangent(frame, j)
+                        v0 += nu * f0
+                        v1 += nu * f1
+                        v2 += nu * f2
+                    else:
+                        v0 += nu * frame[j, 0, 0]
+                        v1 += nu * frame[j, 0, 1]
                     scale += nu
                 v0 = v0 / width
                 v1 = v1 / width
@@ -300,17 +305,18 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                 v0 = 0.0
                 v1 = 0.0
                 v2 = 0.0
-            t0 = frame[i, 0, 0]
-            t1 = frame[i, 0, 1]
-            t2 = frame[i, 0, 2] if d == 3 else 0.0
             nu_i = speed[i] if sp else speed[0]
-            dot = t0 * v0 + t1 * v1
             if d == 3:
-                dot += t2 * v2
-                tr = frame[i, 1, 0] * v0 + frame[i, 1, 1] * v1 + frame[i, 1, 2] * v2
-                curvature[i, 1] = mu * (frame[i, 2, 0] * v0 + frame[i, 2, 1] * v1
-                                        + frame[i, 2, 2] * v2) / nu_i
+                t0, t1, t2 = tangent(frame, i)
+                y0, y1, y2, z0, z1, z2 = normals(frame, i)
+                dot = t0 * v0 + t1 * v1 + t2 * v2
+                tr = y0 * v0 + y1 * v1 + y2 * v2
+                curvature[i, 1] = mu * (z0 * v0 + z1 * v1 + z2 * v2) / nu_i
             else:
+                t0 = frame[i, 0, 0]
+                t1 = frame[i, 0, 1]
+                t2 = 0.0
+                dot = t0 * v0 + t1 * v1
                 tr = -t1 * v0 + t0 * v1
             curvature[i, 0] = mu * tr / nu_i
             if noisy:
@@ -348,10 +354,10 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift, nchunk):
     """``biosteer.geometry.exact_step`` for every slot, updating ``position`` and ``frame`` in
-    place (2D: only the tangent row of ``frame`` is read and written, the normal is
-    (-x1, x0); ``speed`` (1,): one speed for all). ``cos a``, ``sinc a`` and
-    ``(1 - cos a) / a^2`` come from the half angle (one sine, one cosine), equal to
-    ``exact_step``'s values to round-off.
+    place (``frame`` as ``tva_controls`` takes it: the tangent in 2D, the normal being
+    (-x1, x0); the quaternion in 3D, turned by the body rotation's; ``speed`` (1,): one speed
+    for all). ``cos a``, ``sinc a`` and ``(1 - cos a) / a^2`` come from the half angle (one
+    sine, one cosine), equal to ``exact_step``'s values to round-off.
 
     Returns ``max_j |position_j - centre - ref_j - shift|`` after the step (m; 0 when ``ref``
     is empty): how far the agents strayed from the reference positions moved by ``shift``
@@ -380,10 +386,10 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift
             ch = math.cos(ha)
             # ha, not a: half the smallest subnormal angle is 0, and 0 / 0 would be NaN
             half = sh / ha if ha != 0.0 else 1.0
-            c = 1.0 - 2.0 * sh * sh
             ls = length * half * ch
             lf = length * length * 0.5 * half * half
             if d == 2:
+                c = 1.0 - 2.0 * sh * sh
                 x0, x1 = frame[i, 0, 0], frame[i, 0, 1]
                 y0, y1 = -x1, x0
                 position[i, 0] += ls * x0 + (lf * u) * y0
@@ -392,17 +398,16 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift
                 frame[i, 0, 0] = c * x0 + s * y0
                 frame[i, 0, 1] = c * x1 + s * y1
             else:
-                m00, m01, m02 = c, u * ls, v * ls
-                m10, m11, m12 = -u * ls, 1.0 - u * u * lf, -u * v * lf
-                m20, m21, m22 = -v * ls, -u * v * lf, 1.0 - v * v * lf
-                for b in range(3):
-                    x = frame[i, 0, b]
-                    y = frame[i, 1, b]
-                    z = frame[i, 2, b]
-                    position[i, b] += ls * x + lf * (u * y + v * z)
-                    frame[i, 0, b] = m00 * x + m01 * y + m02 * z
-                    frame[i, 1, b] = m10 * x + m11 * y + m12 * z
-                    frame[i, 2, b] = m20 * x + m21 * y + m22 * z
+                t0, t1, t2 = tangent(frame, i)
+                y0, y1, y2, z0, z1, z2 = normals(frame, i)
+                position[i, 0] += ls * t0 + lf * (u * y0 + v * z0)
+                position[i, 1] += ls * t1 + lf * (u * y1 + v * z1)
+                position[i, 2] += ls * t2 + lf * (u * y2 + v * z2)
+                # the body turns by a about (0, -v, u) / |(u, v)|: the quaternion
+                # (cos a/2, 0, -v, u) sin(a/2) / |(u, v)|, and sin(a/2) / |(u, v)| = length
+                # half / 2
+                g = 0.5 * length * half
+                turn(frame, i, ch, -v * g, u * g)
             if track:
                 e0 = position[i, 0] - cen0 - ref[i, 0] - sh0
                 e1 = position[i, 1] - cen1 - ref[i, 1] - sh1
@@ -425,17 +430,7 @@ def scatter_state_row(s, a, position, frame, speed, curvature, out_position, out
     d = position.shape[1]
     for b in range(d):
         out_position[a, b] = position[s, b]
-    if d == 2:
-        x0 = frame[s, 0, 0]
-        x1 = frame[s, 0, 1]
-        out_frame[a, 0, 0] = x0
-        out_frame[a, 0, 1] = x1
-        out_frame[a, 1, 0] = -x1
-        out_frame[a, 1, 1] = x0
-    else:
-        for b in range(d):
-            for c in range(d):
-                out_frame[a, b, c] = frame[s, b, c]
+    write_frame(frame, s, out_frame, a)
     for b in range(d - 1):
         out_curvature[a, b] = curvature[s, b]
     if speed.shape[0] == position.shape[0]:
