@@ -73,12 +73,15 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     from biosteer.geometry.frames import random_frames
     from biosteer.neighbours import groups_kernels as gr
     from biosteer.neighbours.numba_cache import cached
+    from biosteer.simulate import large_frame_kernels as fk
     from biosteer.simulate import large_kernels as lk
     from biosteer.simulate import large_layout_kernels as lay
     from biosteer.simulate import large_list_kernels as ll
 
     kernels = [lk.tva_controls, lk.build_lists, lk.exact_step_inplace, lk.scatter_snapshot,
-               lay.permute_columns, lay.permute_rows, ll.renumber, ll.spill_lists, lay.centred]
+               lay.permute_columns, lay.permute_rows, ll.renumber, ll.spill_lists, lay.centred,
+               fk.to_frames]
+    kernels += [fk.to_quaternions] if dim == 3 else []
     kernels += [gr.label_groups] if groups else []
     if noise:
         from biosteer.simulate import large_noise
@@ -97,9 +100,11 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     rng = np.random.default_rng(0)
     flock = AgentState(rng.uniform(0, n ** (1 / dim), (n, dim)), random_frames(n, dim, rng),
                        np.full(n, 0.05))
-    engine = LargeTVA(flock, TVAParams(k=3), 0.04, noise=0.1 if noise else 0.0)
+    # lists of 17 int16 (34 B): re-sorted row by row, as a real flock's (36-44 B)
+    engine = LargeTVA(flock, TVAParams(k=3), 0.04, noise=0.1 if noise else 0.0, list_size=17)
     engine.compute_controls(keep=True)
     engine.snapshot(groups=groups)
+    engine.frames(np.arange(3))
     engine.advance()
     # every row spilled: the spill table's kernel and paths too
     engine.store.span, engine.store.share = 1, 1.0
