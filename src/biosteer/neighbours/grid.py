@@ -156,7 +156,7 @@ def bin_sparse(position: FloatArray, spec: GridSpec
     rank = np.empty(nocc, dtype=np.int64)
     rank[by_key] = np.arange(nocc, dtype=np.int64)
     del by_key
-    cell_start = np.empty(nocc + 1, dtype=np.int64)
+    cell_start = np.empty(nocc + 1, dtype=small)  # offsets <= n, like the slots
     cell_items = np.empty(n, dtype=small)
     seen = gk.sort_cells(cell_of, rank, cell_start, cell_items)
     del cell_of, rank
@@ -165,12 +165,15 @@ def bin_sparse(position: FloatArray, spec: GridSpec
     return cell_start, cell_items, cell_key, table, float(seen) / max(n, 1)
 
 
-def bin_flock(position: FloatArray, spec: GridSpec) -> tuple[IntArray, IntArray, float]:
-    """Counting sort of ``position`` (n, d) into ``spec``'s cells.
+def bin_flock(position: FloatArray, spec: GridSpec, spare: Any = None
+              ) -> tuple[IntArray, IntArray, float]:
+    """Counting sort of ``position`` (n, d) into ``spec``'s cells (``spare``: optional pair
+    of (n,) arrays lent for ``cell_items`` and the cells' scratch, used where their dtype fits).
 
     Returns
     -------
-    cell_start : (n_cells + 1,) int, cell ``c`` holds ``cell_items[cell_start[c]:cell_start[c+1]]``.
+    cell_start : (n_cells + 1,) int (as cell_items), cell ``c`` holds
+        ``cell_items[cell_start[c]:cell_start[c+1]]``.
     cell_items : (n,) int (int32 below 2^31 agents), agent slots, in cell order (increasing
         slot within a cell).
     occupancy : float, mean over agents of the number of agents in their cell.
@@ -178,12 +181,20 @@ def bin_flock(position: FloatArray, spec: GridSpec) -> tuple[IntArray, IntArray,
     from biosteer.neighbours import grid_kernels as gk
 
     n = position.shape[0]
-    cell_start = np.empty(spec.n_cells + 1, dtype=np.int64)
-    # agent slots fit int32 below 2^31 agents: 4 B less per agent while the flock is binned
+    # agent slots fit int32 below 2^31 agents: 4 B less per agent while the flock is binned,
+    # and as much per cell (offsets into the slots: a dense grid of clusters has two cells
+    # per agent, 8 B per agent less)
     small: type[np.integer[Any]] = np.int32 if n < 2**31 else np.int64
-    cell_items: Any = np.empty(n, dtype=small)
+    cell_start = np.empty(spec.n_cells + 1, dtype=small)
+
+    def lent(which: int, dtype: Any) -> Any:
+        given = None if spare is None else spare[which]
+        fits = given is not None and given.shape == (n,) and given.dtype == dtype
+        return given if fits else np.empty(n, dtype=dtype)
+
+    cell_items: Any = lent(0, small)
     seen = gk.bin_agents(position, spec.origin, spec.inv_h, spec.dims, cell_start, cell_items,
-                         np.empty(n, dtype=np.int32 if spec.n_cells < 2**31 else np.int64))
+                         lent(1, np.int32 if spec.n_cells < 2**31 else np.int64))
     return cell_start, cell_items, float(seen) / max(n, 1)
 
 
@@ -213,7 +224,7 @@ class Grid:
 def adaptive_grid(
     position: FloatArray, k: int, kth_mean: float | None = None, *,
     cell_scale: float = CELL_SCALE, max_cells_per_agent: float = MAX_CELLS_PER_AGENT,
-    sparse: bool | None = None, sparse_scale: float | None = None,
+    sparse: bool | None = None, sparse_scale: float | None = None, spare: Any = None,
 ) -> Grid:
     """Choose a cell size for ``position`` (n, d) and bin the flock.
 
@@ -224,7 +235,7 @@ def adaptive_grid(
     sparse grid (refined the same way, without the cap, even from a known ``kth_mean``:
     a mean over clusters and loners alike suits neither). ``sparse``: None chooses so, True
     always bins sparse, False never does. ``sparse_scale``: the ``cell_scale`` of a sparse
-    grid (default ``cell_scale``).
+    grid (default ``cell_scale``). ``spare``: memory lent to a dense grid (see ``bin_flock``).
     """
     n, d = position.shape
     max_cells = max(int(max_cells_per_agent * n), 1)
@@ -235,13 +246,13 @@ def adaptive_grid(
         cell = estimate_cell(position, k, cell_scale)
     target = k * cell_scale**d / _unit_ball(d)
     spec = grid_for(position, cell, max_cells)
-    cell_start, cell_items, occupancy = bin_flock(position, spec)
+    cell_start, cell_items, occupancy = bin_flock(position, spec, spare)
     for _ in range(0 if known else 3):
         if occupancy <= 4.0 * target + 4.0 or spec.n_cells >= max_cells:
             break
         cell = (1.0 / spec.inv_h) * (target / occupancy) ** (1.0 / d)
         spec = grid_for(position, cell, max_cells)
-        cell_start, cell_items, occupancy = bin_flock(position, spec)
+        cell_start, cell_items, occupancy = bin_flock(position, spec, spare)
     crowded = occupancy > CROWDED_OCCUPANCY + 8.0 * target
     if sparse is False or not (crowded or sparse):
         return Grid(spec, cell_start, cell_items, occupancy, crowded)

@@ -41,9 +41,10 @@ def _counting_sort(cell_of, cell_start, cell_items, ncells):
     ``cell_items`` with agent indices in cell order (stable: ascending index within a cell).
     Returns the sum of squared occupancies (the pair-work estimate)."""
     n = cell_of.shape[0]
-    seen = 0
+    seen = np.int64(0)
     for c in range(ncells):
-        seen += cell_start[c] * cell_start[c]
+        count = np.int64(cell_start[c])  # int32 counts: their square in int64
+        seen += count * count
     for c in range(1, ncells):
         cell_start[c] += cell_start[c - 1]
     for i in range(n - 1, -1, -1):

@@ -108,10 +108,9 @@ class LargeTVA:
             return array if own and array is values else array.copy()
 
         self.position = take(initial.position)
-        # in 2D only the tangent row is kept: the step turns the normal into exactly
-        # (-x1, x0) of the turned tangent (same products, summed in either order), so it is
-        # rebuilt from it bit for bit (16 B per agent less). Taken over (``own``), the
-        # caller's (n, 2, 2) array is used as it is, and its normal row goes stale.
+        # 2D keeps the tangent: the step turns the normal into exactly (-x1, x0) of the turned
+        # tangent, so it is rebuilt bit for bit (16 B per agent less). Taken over (``own``),
+        # the caller's (n, 2, 2) array is used as it is, and its normal row goes stale.
         if self.dim == 3:
             from biosteer.simulate.large_frame_kernels import quaternions
 
@@ -199,13 +198,15 @@ class LargeTVA:
     def _resort(self, order: IntArray) -> None:
         """Permute the state so that slot ``s`` holds what slot ``order[s]`` held (in place:
         a re-sort must not double the memory of a million-agent flock). The old bounds,
-        rebuild positions and promises, rebuilt after it, lend their memory as scratch."""
+        rebuild positions and promises lend their memory as scratch (not ``order``'s)."""
         from biosteer.simulate import large_layout_kernels as lay
 
         n = self.n
+        spares = [a for a in (self.bound, self.expire, self.ref)
+                  if not np.may_share_memory(a, order)]
         lay.resort((self.position, self.frame.reshape(n, -1), self._speed.reshape(-1, 1),
-                    self.ids.reshape(n, 1), self.store.lists), order,
-                   (self.bound, self.expire, self.ref), self.store.renumber(order))
+                    self.ids.reshape(n, 1), self.store.lists), order, spares,
+                   self.store.renumber(order))
 
     def _rebuild(self, k: int) -> None:
         """New candidate lists on a grid of the current positions (or the KD-tree mode)."""
@@ -223,8 +224,11 @@ class LargeTVA:
         if outer.size:
             estimate = float(outer.mean())
         self._grid = None
+        # the old bounds and promises lend the binning their memory: 8 B per agent at the peak
         grid = adaptive_grid(self.position, m, estimate, cell_scale=self.cell_scale,
-                             sparse_scale=min(self.cell_scale, CELL_SCALE))
+                             sparse_scale=min(self.cell_scale, CELL_SCALE),
+                             spare=(self.bound.reshape(-1).view(np.int32)[:n],
+                                    self.expire.view(np.int32)))
         self._kd_tree = grid.crowded
         if grid.crowded:
             self._grid = grid
@@ -258,7 +262,7 @@ class LargeTVA:
                 break
             same = False
         self.ref = np.empty((0, self.dim), dtype=np.float32)
-        self._ref_scale = float(np.abs(self.position).max())
+        self._ref_scale = max(float(self.position.max()), -float(self.position.min()))
         # kept relative to the flock's centre, in float32: a coordinate is held to half an
         # ulp, 2^-24 of its size, so |ref + centre - position| <= _ref_error, and every
         # displacement measured from ref is widened by it
