@@ -298,6 +298,8 @@ def run_all() -> None:
             ratio_target, below=False)
         add(f"{d}D peak B per agent", u["peak_bytes_per_agent"] if u else None, ".0f",
             mem_target)
+        add(f"{d}D   (clustered flock)", c["peak_bytes_per_agent"] if c else None, ".0f",
+            mem_target)
         add(f"{d}D clustered / uniform", c["engine_ns"] / u["engine_ns"] if u and c else None,
             ".2f", 1.3)
         add(f"{d}D noise overhead %", 100 * u["noise_overhead"] if u else None, ".1f", 15)
