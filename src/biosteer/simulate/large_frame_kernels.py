@@ -138,10 +138,15 @@ def quaternions(frame: Any) -> NDArray[np.float64]:
 
 
 def whole_frames(frame: Any, dim: int, slots: Any = None) -> NDArray[np.float64]:
-    """(m, d, d) whole frames of a large engine's kept ``frame``, of every slot or of
-    ``slots`` (anything that indexes slots)."""
-    n = frame.shape[0]
-    chosen = np.arange(n) if slots is None else np.arange(n)[slots]
+    """(m, d, d) whole frames of a large engine's kept ``frame``, of every slot or of the
+    slots ``slots`` (integers, or a mask); called every step for informed agents, so only
+    the slots asked for are touched."""
+    if slots is None:
+        chosen = np.arange(frame.shape[0])
+    else:
+        given = np.asarray(slots)
+        chosen = np.flatnonzero(given) if given.dtype == np.bool_ else given.reshape(-1)
+        chosen = chosen.astype(np.int64, copy=False)
     out = np.empty((chosen.shape[0], dim, dim))
     to_frames(frame, chosen, out)
     return out
