@@ -170,7 +170,7 @@ def before(d2a, ida, d2b, idb):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _gap(q, f):
+def cell_gap(q, f):
     """Distance (cell units) from coordinate ``f`` to cell ``q``, 0 inside."""
     if f < q:
         return q - f
@@ -180,7 +180,7 @@ def _gap(q, f):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _cell_coord(f, dim):
+def cell_coord(f, dim):
     return int(min(max(math.floor(f), 0.0), dim - 1.0))
 
 
@@ -206,7 +206,10 @@ def _take(s0, s1, i, x0, x1, x2, position, ids, cell_items, kk, bd2, bslot, cnt,
     first ``cnt`` entries, sorted); returns the new ``cnt``, ``lim`` and ``bound``. Inlined
     (numba IR), so that no call counts references. An empty ``cell_items`` is the identity
     (cells that hold consecutive slots). Agents with ``stamp[j] == i`` are in the list
-    already and skipped (an empty ``stamp``: none is)."""
+    already and skipped (an empty ``stamp``: none is). The insertion is
+    ``ball_kernels.insert_sorted``'s, spelled out: through that inlined helper a rebuild
+    of 10^6 lists on this search (2D, one thread) took 1.62-1.67 s instead of 1.09-1.13 s,
+    measured."""
     d = position.shape[1]
     listed = cell_items.shape[0] > 0
     stamped = stamp.shape[0] > 0
@@ -332,20 +335,20 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, cell_key,
                                     kk, bd2, bslot, cnt, lim, bound, no_stamp)
             for t in range(warm.shape[1]):
                 stamp[warm[w, t]] = i
-        c0 = _cell_coord(f0, dims[0])
-        c1 = _cell_coord(f1, dims[1])
-        c2 = _cell_coord(f2, dims[2])
+        c0 = cell_coord(f0, dims[0])
+        c1 = cell_coord(f1, dims[1])
+        c2 = cell_coord(f2, dims[2])
         ring = -1 if lim < math.inf else 0
         walked = 0.0
         while True:
             if ring < 0:
                 reach = (bound + slop) * slack + 2.0 * margin + 1e-300
-                lo0 = _cell_coord(f0 - reach, dims[0])
-                hi0 = _cell_coord(f0 + reach, dims[0])
-                lo1 = _cell_coord(f1 - reach, dims[1])
-                hi1 = _cell_coord(f1 + reach, dims[1])
-                lo2 = _cell_coord(f2 - reach, dims[2])
-                hi2 = _cell_coord(f2 + reach, dims[2])
+                lo0 = cell_coord(f0 - reach, dims[0])
+                hi0 = cell_coord(f0 + reach, dims[0])
+                lo1 = cell_coord(f1 - reach, dims[1])
+                hi1 = cell_coord(f1 + reach, dims[1])
+                lo2 = cell_coord(f2 - reach, dims[2])
+                hi2 = cell_coord(f2 + reach, dims[2])
             else:
                 lo0 = max(c0 - ring, 0)
                 hi0 = min(c0 + ring, dims[0] - 1)
@@ -360,9 +363,9 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, cell_key,
                 for o in range(nocc):
                     key = cell_key[o]
                     rest = key // dims[2]
-                    g0 = _gap(rest // dims[1], f0)
-                    g1 = _gap(rest % dims[1], f1)
-                    g2 = _gap(key % dims[2], f2)
+                    g0 = cell_gap(rest // dims[1], f0)
+                    g1 = cell_gap(rest % dims[1], f1)
+                    g2 = cell_gap(key % dims[2], f2)
                     gaps[o] = g0 * g0 + g1 * g1 + g2 * g2
                 first = -1.0
                 if lim == math.inf:
@@ -383,16 +386,16 @@ def knn_range(i0, i1, kk, warm, position, ids, cell_start, cell_items, cell_key,
                                             lim, bound, stamp)
                 break
             for q0 in range(lo0, hi0 + 1):
-                g0 = _gap(q0, f0)
+                g0 = cell_gap(q0, f0)
                 e0 = abs(q0 - c0)
                 for q1 in range(lo1, hi1 + 1):
-                    g1 = _gap(q1, f1)
+                    g1 = cell_gap(q1, f1)
                     e1 = max(e0, abs(q1 - c1))
                     for q2 in range(lo2, hi2 + 1):
                         if ring > 0 and max(e1, abs(q2 - c2)) < ring:
                             continue
                         if lim < math.inf:
-                            g2 = _gap(q2, f2)
+                            g2 = cell_gap(q2, f2)
                             thr = (bound + slop) * slack + 2.0 * margin + 1e-300
                             if g0 * g0 + g1 * g1 + g2 * g2 > thr * thr:
                                 continue

@@ -245,11 +245,11 @@ class LargeTVA:
         self.bound = np.empty((n, 2), dtype=np.float32)
         self.tier = self._tier(k, m)
         spec = grid.spec
-        # the promises are rebuilt below: their memory marks the warm rows' agents
+        # the promises are rebuilt below: their memory marks each row's seed (see build_lists)
         if self.expire.shape[0] != n:
             self.expire = np.empty(n, dtype=np.float32)
         while True:
-            marks = same and n < 2**31
+            marks = n < 2**31
             stamp = self.expire.view(np.int32) if marks else np.empty(0, dtype=np.int32)
             stamp.fill(-1)
             marked = lk.build_lists(

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from biosteer.neighbours.ball_kernels import BLOCK, knn_ball
 from biosteer.neighbours.grid_kernels import before, dist2, knn_range
 from biosteer.neighbours.numba_cache import configure_cache
 from biosteer.simulate.large_frame_kernels import normals, tangent, turn, write_frame
@@ -38,8 +39,12 @@ def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, 
     float64), the distances of the ``tier``-th and of the m-th, rounded down (``inf`` when
     the list holds everyone): every agent outside the first ``tier`` entries is at least
     ``bound[i, 0]`` away, every agent outside the list at least ``bound[i, 1]``. ``warm``:
-    start from the rows held (with their ``spill``, ``spilled``), as ``knn_range`` does;
-    ``stamp`` (n,) int scratch, filled with -1 on entry, or empty: see ``knn_range``.
+    start from the rows held (with their ``spill``, ``spilled``); a cold row starts from
+    the row before it. ``stamp`` (n,) int scratch, filled with -1 on entry, or empty.
+
+    With a stamp, on a dense grid of consecutive cells (after the re-sort), every row is
+    searched by ``ball_kernels.knn_ball``; otherwise by ``grid_kernels.knn_range`` (which
+    uses the stamp too). The lists are the same.
 
     Returns the number of rows marked for spilling (an offset beyond ``span``); their
     lists are for ``large_list_kernels.spill_lists`` to store.
@@ -47,6 +52,8 @@ def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, 
     n, d = position.shape
     m = lists.shape[1]
     everyone = m >= n - 1
+    # cells of consecutive slots on a dense grid, and marks: the ball search
+    ball = cell_items.shape[0] == 0 and table.shape[0] == 0 and stamp.shape[0] == n
     nchunk = max(min(n, nchunk), 1)
     per = (n + nchunk - 1) // nchunk
     marked = np.zeros(nchunk, dtype=np.int64)
@@ -60,9 +67,33 @@ def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, 
                 decode(lists, spill, spilled, rel, i, found, i - i0)
             else:
                 found[i - i0, 0] = -1  # searched cold
-        knn_range(i0, i1, m, found, position, ids, cell_start, cell_items, cell_key, table,
-                  origin, dims, inv_h, margin, np.zeros(3), 0.0, found, np.empty((0, m)), i0,
-                  stamp)
+        if not ball:
+            knn_range(i0, i1, m, found, position, ids, cell_start, cell_items, cell_key, table,
+                      origin, dims, inv_h, margin, np.zeros(3), 0.0, found, np.empty((0, m)),
+                      i0, stamp)
+        bd2 = np.empty(m)
+        bslot = np.empty(m, dtype=np.int64)
+        buf = np.empty(BLOCK, dtype=np.int64)
+        for i in range(i0 if ball else i1, i1):
+            w = i - i0
+            if found[w, 0] < 0 and w > 0:
+                # a cold row starts from the row before: its list and that agent, less this
+                # one (m distinct others)
+                found[w, 0] = i - 1
+                u = 1
+                for t in range(m):
+                    if found[w - 1, t] != i and u < m:
+                        found[w, u] = found[w - 1, t]
+                        u += 1
+            if found[w, 0] < 0:
+                knn_range(i, i + 1, m, found, position, ids, cell_start, cell_items, cell_key,
+                          table, origin, dims, inv_h, margin, np.zeros(3), 0.0, found,
+                          np.empty((0, m)), i0, stamp)
+                continue
+            knn_ball(i, found[w], position, ids, cell_start, dims, inv_h, margin, origin,
+                     stamp, bd2, bslot, buf)
+            for t in range(m):
+                found[w, t] = bslot[t]
         for i in range(i0, i1):
             if not encode(lists, rel, span, i, found, i - i0):
                 marked[ch] += 1
