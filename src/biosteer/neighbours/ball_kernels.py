@@ -109,9 +109,9 @@ def knn_ball(i, seed, position, ids, cell_start, dims, inv_h, margin, origin, st
         other threads' rows only make an agent be offered twice, which the list refuses.
     buf : (BLOCK,) int scratch.
 
-    Inlined (numba IR) into its caller: called per agent with its arrays, numba counted
-    references on every call, and a rebuild of 10^6 lists (2D, one thread) took 1.04-1.06 s
-    instead of 0.53 s.
+    Inlined (numba IR) into its caller: called per agent with its arrays (numba counts
+    references on every such call), a rebuild of 10^6 lists (2D, one thread) took 1.36 s
+    where ``knn_range`` took 0.76-0.79 s in the same run; inlined, 0.53 s against 0.75 s.
     """
     d = position.shape[1]
     kk = seed.shape[0]
