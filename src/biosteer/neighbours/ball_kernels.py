@@ -24,7 +24,16 @@ from __future__ import annotations
 
 import math
 
-from biosteer.neighbours.grid_kernels import PRUNE_SLACK, before, cell_coord, cell_gap
+import numpy as np
+
+from biosteer.neighbours.grid_kernels import (
+    PRUNE_SLACK,
+    before,
+    cell_coord,
+    cell_gap,
+    dist2,
+    knn_range,
+)
 from biosteer.neighbours.numba_cache import configure_cache
 
 configure_cache()
@@ -63,7 +72,8 @@ def insert_sorted(d2, j, ids, cnt, bd2, bslot, kk):
 def _scan(b0, b1, i, x0, x1, x2, position, ids, stamp, kk, bd2, bslot, lim, buf):
     """Offer the slots ``b0 <= j < b1`` (at most ``BLOCK``) to the full list ``bd2``,
     ``bslot``; returns the new ``lim``. The distances are compared first, without a branch:
-    only the few within ``lim`` are looked at again."""
+    only the few within ``lim`` are looked at again (that first loop spells the distance
+    out, as ``grid_kernels._take`` does, for the reason given there)."""
     d = position.shape[1]
     within = 0
     for j in range(b0, b1):
@@ -79,12 +89,7 @@ def _scan(b0, b1, i, x0, x1, x2, position, ids, stamp, kk, bd2, bslot, lim, buf)
         j = buf[u]
         if j == i or stamp[j] == i:
             continue
-        dx = x0 - position[j, 0]
-        dy = x1 - position[j, 1]
-        d2 = dx * dx + dy * dy
-        if d == 3:
-            dz = x2 - position[j, 2]
-            d2 += dz * dz
+        d2 = dist2(position, j, x0, x1, x2)
         if d2 > lim:
             continue
         insert_sorted(d2, j, ids, kk, bd2, bslot, kk)
@@ -122,13 +127,7 @@ def knn_ball(i, seed, position, ids, cell_start, dims, inv_h, margin, origin, st
     cnt = 0
     for t in range(kk):
         j = seed[t]
-        dx = x0 - position[j, 0]
-        dy = x1 - position[j, 1]
-        d2 = dx * dx + dy * dy
-        if d == 3:
-            dz = x2 - position[j, 2]
-            d2 += dz * dz
-        cnt = insert_sorted(d2, j, ids, cnt, bd2, bslot, kk)
+        cnt = insert_sorted(dist2(position, j, x0, x1, x2), j, ids, cnt, bd2, bslot, kk)
         stamp[j] = i
     lim = bd2[kk - 1] * (1.0 + 1e-14)
     slack = (1.0 + PRUNE_SLACK) * inv_h
@@ -181,3 +180,35 @@ def knn_ball(i, seed, position, ids, cell_start, dims, inv_h, margin, origin, st
         if beyond0:
             break
 
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def knn_ball_rows(i0, i1, found, position, ids, cell_start, cell_items, cell_key, table,
+                  origin, dims, inv_h, margin, stamp):
+    """``knn_ball`` for the slots ``i0 <= i < i1`` (row ``i - i0`` of ``found``, seeds in,
+    lists out); a cold row starts from the row before it, the first cold one is searched
+    by ``knn_range``. Inlined (numba IR) too: as a call from ``build_lists``'s parallel loop,
+    a rebuild of 10^6 lists (2D, one thread) took 1.00-1.02 s instead of 0.53 s."""
+    m = found.shape[1]
+    bd2 = np.empty(m)
+    bslot = np.empty(m, dtype=np.int64)
+    buf = np.empty(BLOCK, dtype=np.int64)
+    for i in range(i0, i1):
+        w = i - i0
+        if found[w, 0] < 0 and w > 0:
+            # a cold row starts from the row before: its list and that agent, less this
+            # one (m distinct others)
+            found[w, 0] = i - 1
+            u = 1
+            for t in range(m):
+                if found[w - 1, t] != i and u < m:
+                    found[w, u] = found[w - 1, t]
+                    u += 1
+        if found[w, 0] < 0:
+            knn_range(i, i + 1, m, found, position, ids, cell_start, cell_items, cell_key,
+                      table, origin, dims, inv_h, margin, np.zeros(3), 0.0, found,
+                      np.empty((0, m)), i0, stamp)
+            continue
+        knn_ball(i, found[w], position, ids, cell_start, dims, inv_h, margin, origin,
+                 stamp, bd2, bslot, buf)
+        for t in range(m):
+            found[w, t] = bslot[t]

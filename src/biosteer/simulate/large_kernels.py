@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from biosteer.neighbours.ball_kernels import BLOCK, knn_ball
+from biosteer.neighbours.ball_kernels import knn_ball_rows
 from biosteer.neighbours.grid_kernels import before, dist2, knn_range
 from biosteer.neighbours.numba_cache import configure_cache
 from biosteer.simulate.large_frame_kernels import normals, tangent, turn, write_frame
@@ -71,29 +71,9 @@ def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, 
             knn_range(i0, i1, m, found, position, ids, cell_start, cell_items, cell_key, table,
                       origin, dims, inv_h, margin, np.zeros(3), 0.0, found, np.empty((0, m)),
                       i0, stamp)
-        bd2 = np.empty(m)
-        bslot = np.empty(m, dtype=np.int64)
-        buf = np.empty(BLOCK, dtype=np.int64)
-        for i in range(i0 if ball else i1, i1):
-            w = i - i0
-            if found[w, 0] < 0 and w > 0:
-                # a cold row starts from the row before: its list and that agent, less this
-                # one (m distinct others)
-                found[w, 0] = i - 1
-                u = 1
-                for t in range(m):
-                    if found[w - 1, t] != i and u < m:
-                        found[w, u] = found[w - 1, t]
-                        u += 1
-            if found[w, 0] < 0:
-                knn_range(i, i + 1, m, found, position, ids, cell_start, cell_items, cell_key,
-                          table, origin, dims, inv_h, margin, np.zeros(3), 0.0, found,
-                          np.empty((0, m)), i0, stamp)
-                continue
-            knn_ball(i, found[w], position, ids, cell_start, dims, inv_h, margin, origin,
-                     stamp, bd2, bslot, buf)
-            for t in range(m):
-                found[w, t] = bslot[t]
+        else:
+            knn_ball_rows(i0, i1, found, position, ids, cell_start, cell_items, cell_key,
+                          table, origin, dims, inv_h, margin, stamp)
         for i in range(i0, i1):
             if not encode(lists, rel, span, i, found, i - i0):
                 marked[ch] += 1
