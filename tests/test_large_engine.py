@@ -347,10 +347,11 @@ def test_rescues_and_rebuilds_stay_exact(d: int, offset: float) -> None:
 
 @pytest.mark.parametrize("d", [2, 3])
 def test_held_rows_keep_their_nearest_while_agents_pass_each_other(d: int) -> None:
-    """A row ranked whole is then trusted to hold its K + 1 nearest in its first K + 1
-    entries until the agents could have closed the gap after the (K+1)-th: fast agents in
-    random directions (each step 0.4-1.6 % of the spacing) make those promises expire all the
-    time, and every step's neighbours are still the reference's."""
+    """A row ranked whole is then trusted to hold its K nearest in its first K entries and
+    its (K+1)-th next, unranked, until the agents could have closed the gap after the K-th or
+    the (K+1)-th: fast agents in random directions (each step 0.4-1.6 % of the spacing) make
+    those promises expire all the time, and every step's neighbours are still the
+    reference's (the record ranks a held row's K for itself)."""
     rng = np.random.default_rng(10 + d)
     n, k = 400, 4
     initial = AgentState(rng.uniform(0, 8, (n, d)), random_frames(n, d, rng),
@@ -368,7 +369,21 @@ def test_held_rows_keep_their_nearest_while_agents_pass_each_other(d: int) -> No
         if before.shape == (n,):
             held += int(before.sum())
             expired += int((~before).sum())
-    assert held > 5 * n and expired > 5 * n  # both paths taken, many times
+    assert held > 3 * n and expired > 5 * n  # both paths taken, many times
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_what_is_recorded_does_not_change_the_run(d: int) -> None:
+    """A held row sums its neighbours in the order of their last ranking; a recorded step
+    ranks them for the record only, so recording every step or every 9th gives the same run,
+    bit for bit."""
+    initial = flock(2000, d, seed=20 + d, size=2000 ** (1 / d))
+    params = TVAParams(k=7, mu=1.0)
+    every = run_large_tva(initial, params, dt=0.04, steps=45, record_every=1, groups=False)
+    some = run_large_tva(initial, params, dt=0.04, steps=45, record_every=9, groups=False)
+    for name in ("position", "tangent", "neighbours"):
+        np.testing.assert_array_equal(some[name].values, every[name].values[::9],
+                                      err_msg=name)
 
 
 @pytest.mark.parametrize("d", [2, 3])

@@ -108,6 +108,33 @@ def _distances(rows, r, base, lo, hi, x0, x1, x2, position, d2s, sl):
     return ordered
 
 
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _rank(d2s, sl, ids, lo, hi):
+    """Insertion sort of ``d2s[lo:hi]`` (and ``sl``) into the sorted ``d2s[:lo]`` by
+    (distance, id); returns whether anything moved. Last step's order is almost right, and
+    ids are only looked up for near ties."""
+    moved = False
+    for t in range(lo, hi):
+        kd = d2s[t]
+        ks = sl[t]
+        u = t
+        while u > 0:
+            e = d2s[u - 1]
+            if kd > e and kd - e > 1e-15 * kd:
+                break
+            if not (kd < e and e - kd > 1e-15 * e) and not before(
+                    kd, ids[ks], e, ids[sl[u - 1]]):
+                break
+            d2s[u] = e
+            sl[u] = sl[u - 1]
+            u -= 1
+        if u != t:
+            d2s[u] = kd
+            sl[u] = ks
+            moved = True
+    return moved
+
+
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, bound, ref,
                  centre, shift, dmax, slop,
@@ -125,7 +152,7 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
     ids : (n,) int, agent indices (break distance ties).
     lists : (n, m) int, with spill (s, m), spilled (s,) and rel: the candidates (see
         ``large_list_kernels``); the first ``tier`` (>= K + 1) entries are re-sorted in place
-        by (distance, id) each step, the others only looked at when those do not suffice.
+        by (distance, id) when ranked, the others only looked at when those do not suffice.
     bound : (n, 2) float, m: every agent outside the first ``tier`` entries (outside the
         list) was at least ``bound[i, 0]`` (``bound[i, 1]``) from ``i`` at the positions
         ``centre + ref`` (``ref`` (n, d), centre (3,)) the lists were built on (see
@@ -133,13 +160,14 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
     shift : (3,) float, m, and dmax : float, m: ``|position_j - centre - ref_j - shift| <=
         dmax`` for all j, so an outsider is now farther than ``bound_i - delta_i - dmax``.
         slop : float, m, absolute rounding allowance.
-    expire : (n,) float32, m, or empty: a row with ``travel < expire[i]`` holds its K + 1
-        nearest of the first ``tier`` in its first K + 1 entries (in some order), so only
-        those are re-ranked. ``travel`` (m) adds up, over the steps since the lists were
-        built, the farthest any agent can move in a step; no distance changes by more than
-        twice that, so an order with a gap ``g`` between the (K+1)-th and the (K+2)-th of
-        the first ``tier`` holds while travel grows by less than ``g / 4``. Written for
-        every row that was ranked whole (0 where none can be promised).
+    expire : (n,) float32, m, or empty: a row with ``travel < expire[i]`` holds the K
+        nearest of its first ``tier`` in its first K entries (in its last ranking's order,
+        which Algorithm 1 sums in) and the (K+1)-th next, so it is not ranked: only the
+        (K+1)-th's distance is taken, to prove the tier. ``travel`` (m) adds up, over the
+        steps since the lists were built, the farthest any agent can move in a step; no
+        distance changes by more than twice that, so gaps ``g`` after the K-th and after
+        the (K+1)-th hold while travel grows by less than ``g / 4``. Written for every row
+        that was ranked whole (0 where nothing can be promised).
     k : int, K; mu : float, 1/s; tol : float, Algorithm 1's relative tolerance.
     cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin : the grid of
         ``ref`` (dense or sparse, see ``biosteer.neighbours.grid_kernels``), searched for
@@ -193,24 +221,26 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
             x2 = position[i, 2] if d == 3 else 0.0
             q = spill_row(lists, spilled, rel, i)
             base = i if rel else 0
-            # the first tier, then (only if it cannot be proven) the whole list; a held row
-            # first ranks only its first K + 1 (the rest of its tier is farther, see expire)
-            fast = holds and travel < expire[i]
+            # a held row is not ranked (see expire); the others (or if that fails to prove)
+            # rank the first tier, then (only if it cannot be proven) the whole list
+            held = holds and travel < expire[i]
             proven = False
             ranked = -1
             own = 0.0
-            if bound[i, 0] < math.inf:
+            limit = bound[i, 0]
+            if limit < math.inf:
                 e0 = x0 - cen0 - ref[i, 0] - sh0
                 e1 = x1 - cen1 - ref[i, 1] - sh1
                 e2 = x2 - cen2 - ref[i, 2] - sh2 if d == 3 else 0.0
                 own = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-            for stage in range(3):
-                if stage == 0:
-                    lo, hi = 0, kq if fast else tier
-                elif stage == 1:
-                    lo, hi = kq if fast else tier, tier
-                else:
-                    lo, hi = tier, m
+            if held:
+                for t in range(kq):
+                    sl[t] = lists[i, t] + base if q < 0 else spill[q, t]
+                reach = math.sqrt(dist2(position, sl[kq - 1], x0, x1, x2)) * (1.0 + 1e-12)
+                proven = limit == math.inf or reach + slop < limit - own - dmax
+                ranked = kq if proven else -1
+            for stage in range(0 if not proven else 2, 2):
+                lo, hi = (0, tier) if stage == 0 else (tier, m)
                 if lo >= hi:
                     continue
                 # last step's order usually still holds with a margin: checked on the way,
@@ -220,34 +250,14 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                     ordered = _distances(lists, i, base, lo, hi, x0, x1, x2, position, d2s, sl)
                 else:
                     ordered = _distances(spill, q, 0, lo, hi, x0, x1, x2, position, d2s, sl)
-                # insertion sort by (distance, id): last step's order is almost right, and
-                # ids are only looked up for near ties
-                moved = False
-                for t in range(max(lo, 1), lo if ordered else hi):
-                    kd = d2s[t]
-                    ks = sl[t]
-                    u = t
-                    while u > 0:
-                        e = d2s[u - 1]
-                        if kd > e and kd - e > 1e-15 * kd:
-                            break
-                        if not (kd < e and e - kd > 1e-15 * e) and not before(
-                                kd, ids[ks], e, ids[sl[u - 1]]):
-                            break
-                        d2s[u] = e
-                        sl[u] = sl[u - 1]
-                        u -= 1
-                    if u != t:
-                        d2s[u] = kd
-                        sl[u] = ks
-                        moved = True
-                if stage < 2 and moved:
+                moved = _rank(d2s, sl, ids, max(lo, 1), lo if ordered else hi)
+                if stage == 0 and moved:
                     for t in range(hi):
                         if q < 0:
                             lists[i, t] = sl[t] - base
                         else:
                             spill[q, t] = sl[t]
-                limit = bound[i, 0 if stage < 2 else 1]
+                limit = bound[i, stage]
                 if limit == math.inf:
                     proven = True
                 else:
@@ -257,13 +267,16 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                     ranked = hi if proven else -1
                     break
             if holds and ranked != kq:
-                # ranked whole (the first tier sorted): promise the order for as long as the
-                # gap after the (K+1)-th allows; nothing after a search of the whole list
-                # or the grid (the tier in ``lists`` is then not the nearest)
+                # ranked whole (the first tier sorted): hold the first K + 1 for as long as
+                # the gaps after the K-th and after the (K+1)-th allow; nothing after a
+                # search of the whole list or the grid (the tier in ``lists`` is then not
+                # the nearest)
                 promise = 0.0
                 if ranked == tier:
-                    gap = math.sqrt(d2s[kq]) - math.sqrt(d2s[kq - 1])
-                    gap -= 2.0 * slop + 1e-12 * math.sqrt(d2s[kq])
+                    r_k = math.sqrt(d2s[kq - 1])
+                    r_far = math.sqrt(d2s[kq])
+                    gap = min(r_k - math.sqrt(d2s[kq - 2]), r_far - r_k)
+                    gap -= 2.0 * slop + 1e-12 * r_far
                     if gap > 0.0:
                         promise = (travel + 0.25 * gap) * DOWN32
                 expire[i] = promise
@@ -344,6 +357,15 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
             vel2 += nu_i * t2
             r = rows[i] if some else i
             if keep and r >= 0:
+                if held and proven:
+                    # held in the order of their last ranking: today's order, for the record
+                    # only (what is kept must not change the run)
+                    if q < 0:
+                        ordered = _distances(lists, i, base, 0, kq, x0, x1, x2, position, d2s,
+                                             sl)
+                    else:
+                        ordered = _distances(spill, q, 0, 0, kq, x0, x1, x2, position, d2s, sl)
+                    _rank(d2s, sl, ids, 1, 1 if ordered else kq)
                 for t in range(k):
                     chosen[r, t] = sl[t]
                 theta[r] = contrast
