@@ -109,10 +109,23 @@ def _distances(rows, r, base, lo, hi, x0, x1, x2, position, d2s, sl):
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
+def _row_distances(lists, spill, q, i, base, lo, hi, x0, x1, x2, position, d2s, sl):
+    """``_distances`` of row ``i``, wherever it is kept (``q``: see ``spill_row``)."""
+    if q < 0:
+        return _distances(lists, i, base, lo, hi, x0, x1, x2, position, d2s, sl)
+    return _distances(spill, q, 0, lo, hi, x0, x1, x2, position, d2s, sl)
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _proves(d2, limit, own, dmax, slop):
+    """Whether ``sqrt(d2)`` is nearer than anyone beyond ``limit`` (see ``tva_controls``)."""
+    return limit == math.inf or math.sqrt(d2) * (1.0 + 1e-12) + slop < limit - own - dmax
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def _rank(d2s, sl, ids, lo, hi):
-    """Insertion sort of ``d2s[lo:hi]`` (and ``sl``) into the sorted ``d2s[:lo]`` by
-    (distance, id); returns whether anything moved. Last step's order is almost right, and
-    ids are only looked up for near ties."""
+    """Insertion sort of ``d2s[lo:hi]`` (and ``sl``) into the sorted ``d2s[:lo]`` by (distance,
+    id): whether anything moved. Ids are only looked up for near ties."""
     moved = False
     for t in range(lo, hi):
         kd = d2s[t]
@@ -221,8 +234,7 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
             x2 = position[i, 2] if d == 3 else 0.0
             q = spill_row(lists, spilled, rel, i)
             base = i if rel else 0
-            # a held row is not ranked (see expire); the others (or if that fails to prove)
-            # rank the first tier, then (only if it cannot be proven) the whole list
+            # held rows are not ranked (expire); others rank the tier, then maybe the list
             held = holds and travel < expire[i]
             proven = False
             ranked = -1
@@ -236,8 +248,8 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
             if held:
                 for t in range(kq):
                     sl[t] = lists[i, t] + base if q < 0 else spill[q, t]
-                reach = math.sqrt(dist2(position, sl[kq - 1], x0, x1, x2)) * (1.0 + 1e-12)
-                proven = limit == math.inf or reach + slop < limit - own - dmax
+                proven = _proves(dist2(position, sl[kq - 1], x0, x1, x2), limit, own, dmax,
+                                 slop)
                 ranked = kq if proven else -1
             for stage in range(0 if not proven else 2, 2):
                 lo, hi = (0, tier) if stage == 0 else (tier, m)
@@ -246,10 +258,8 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                 # last step's order usually still holds with a margin: checked on the way,
                 # in registers and without branches (the insertion sort's loads and
                 # compares cost 15 ns per agent even on sorted rows)
-                if q < 0:
-                    ordered = _distances(lists, i, base, lo, hi, x0, x1, x2, position, d2s, sl)
-                else:
-                    ordered = _distances(spill, q, 0, lo, hi, x0, x1, x2, position, d2s, sl)
+                ordered = _row_distances(lists, spill, q, i, base, lo, hi, x0, x1, x2, position,
+                                         d2s, sl)
                 moved = _rank(d2s, sl, ids, max(lo, 1), lo if ordered else hi)
                 if stage == 0 and moved:
                     for t in range(hi):
@@ -257,20 +267,14 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                             lists[i, t] = sl[t] - base
                         else:
                             spill[q, t] = sl[t]
-                limit = bound[i, stage]
-                if limit == math.inf:
-                    proven = True
-                else:
-                    reach = math.sqrt(d2s[kq - 1]) * (1.0 + 1e-12) + slop
-                    proven = reach < limit - own - dmax
+                proven = _proves(d2s[kq - 1], bound[i, stage], own, dmax, slop)
                 if proven or hi == m:
                     ranked = hi if proven else -1
                     break
             if holds and ranked != kq:
-                # ranked whole (the first tier sorted): hold the first K + 1 for as long as
-                # the gaps after the K-th and after the (K+1)-th allow; nothing after a
-                # search of the whole list or the grid (the tier in ``lists`` is then not
-                # the nearest)
+                # ranked whole (the first tier sorted): hold the first K + 1 while the gaps
+                # after the K-th and the (K+1)-th allow; nothing after a search of the whole
+                # list or the grid (the tier in ``lists`` is then not the nearest)
                 promise = 0.0
                 if ranked == tier:
                     r_k = math.sqrt(d2s[kq - 1])
@@ -358,13 +362,9 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
             r = rows[i] if some else i
             if keep and r >= 0:
                 if held and proven:
-                    # held in the order of their last ranking: today's order, for the record
-                    # only (what is kept must not change the run)
-                    if q < 0:
-                        ordered = _distances(lists, i, base, 0, kq, x0, x1, x2, position, d2s,
-                                             sl)
-                    else:
-                        ordered = _distances(spill, q, 0, 0, kq, x0, x1, x2, position, d2s, sl)
+                    # held in their last ranking's order: today's, for the record only
+                    ordered = _row_distances(lists, spill, q, i, base, 0, kq, x0, x1, x2,
+                                             position, d2s, sl)
                     _rank(d2s, sl, ids, 1, 1 if ordered else kq)
                 for t in range(k):
                     chosen[r, t] = sl[t]
