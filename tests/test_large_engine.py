@@ -435,6 +435,54 @@ def test_decimated_snapshots_skip_unsorting_and_own_takes_over(tmp_path: Path) -
         engine.snapshot(agents=np.array([3, 1]))
 
 
+_NOTHING_LEFT_TO_COMPILE = """
+import numpy as np
+from biosteer.geometry import AgentState, random_frames
+from biosteer.laws.tva import TVAParams
+from biosteer.neighbours import groups_kernels, grid_kernels, ball_kernels
+from biosteer.simulate import large_frame_kernels, large_kernels, large_layout_kernels
+from biosteer.simulate import large_list_kernels, large_noise
+from biosteer.simulate.large import LargeTVA, prepare_kernels
+
+modules = [groups_kernels, grid_kernels, ball_kernels, large_frame_kernels, large_kernels,
+           large_layout_kernels, large_list_kernels, large_noise]
+def versions():
+    return {m.__name__ + "." + name: len(f.signatures) for m in modules
+            for name, f in vars(m).items() if hasattr(f, "signatures")}
+d = DIM
+prepare_kernels(d, noise=True)
+before = versions()
+rng = np.random.default_rng(0)
+for k in (1, 3, 7, 12):
+    n = 25_000
+    flock = AgentState(rng.uniform(0, n ** (1 / d), (n, d)), random_frames(n, d, rng),
+                       np.full(n, 0.05))
+    engine = LargeTVA(flock, TVAParams(k=k), 0.04, noise=0.1, seed=1)
+    engine.step()
+    engine._rebuild(k)
+    engine.compute_controls(keep=True)
+    engine.snapshot()
+    engine.advance()
+after = versions()
+print({name: (before.get(name, 0), count) for name, count in after.items()
+       if count != before.get(name, 0)})
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dim", [2, 3])
+def test_prepare_kernels_leaves_nothing_to_compile(dim: int) -> None:
+    """A run after ``prepare_kernels`` (in a fresh process) makes no kernel version of its
+    own, for small and large K: a cold cache's compilation is all in the time it reports."""
+    import subprocess
+    import sys
+
+    script = _NOTHING_LEFT_TO_COMPILE.replace("DIM", str(dim))
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=600, check=True)
+    assert done.stdout.strip().splitlines()[-1] == "{}"
+
+
 def test_prepare_kernels_says_when_it_compiles(monkeypatch: pytest.MonkeyPatch) -> None:
     from biosteer.neighbours import numba_cache
     from biosteer.simulate.large import prepare_kernels

@@ -110,6 +110,9 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     engine.store.span, engine.store.share = 1, 1.0
     engine._rebuild(3)
     engine.compute_controls()
+    # lists of 16 int16 or fewer (K <= 6 in 2D) are re-sorted a column at a time
+    small = np.zeros((2, 2), dtype=np.int16)
+    lay.permute_columns(small, np.arange(2, dtype=engine.ids.dtype), small[:, 0].copy())
     if ism:
         spins = LargeISM(flock, ISMParams(k=3, temperature=0.1 if noise else 0.0), 0.04)
         spins.compute_controls()
