@@ -20,7 +20,7 @@ probe of its diagnostics needs; engines never call it that way.
 from __future__ import annotations
 
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
@@ -91,6 +91,10 @@ class DiagnosticSpec:
         """The variable attributes: ``units`` and ``long_name`` where declared."""
         return {k: v for k, v in (("units", self.units), ("long_name", self.long_name)) if v}
 
+    def of(self, values: Any) -> Diagnostic:
+        """This declaration's diagnostic with ``values`` (its dims and attributes from here)."""
+        return Diagnostic(self.dims, values, self.attrs())
+
     def check(self, diagnostic: Diagnostic) -> NDArray[np.generic]:
         """``diagnostic``'s values as an array of the declared dtype.
 
@@ -124,6 +128,14 @@ def check_diagnostics(specs: Sequence[DiagnosticSpec],
         raise ValueError(f"diagnostics {missing} are declared but not returned "
                          "(declare them optional=True if the law leaves them out at times)")
     return {n: declared[n].check(d) for n, d in diagnostics.items()}
+
+
+def declared_diagnostics(specs: Iterable[DiagnosticSpec], values: Mapping[str, Any]
+                         ) -> dict[str, Diagnostic]:
+    """The diagnostics ``values`` (name -> values), each with the dims and attributes of its
+    declaration in ``specs`` (a name not declared there raises ``KeyError``)."""
+    declared = {spec.name: spec for spec in specs}
+    return {name: declared[name].of(value) for name, value in values.items()}
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from biosteer.geometry.state import AgentState
-from biosteer.laws.base import AnyLaw, Controls, Diagnostic, LawWithMemory, as_stateful
+from biosteer.laws.base import AnyLaw, Controls, DiagnosticSpec, LawWithMemory, as_stateful
 from biosteer.units import ANGLE, FREQUENCY, TIME
 
 FloatArray = NDArray[np.float64]
@@ -42,6 +42,9 @@ SELECT = ("agents", "side", "random")
 MODES = ("bias", "drive")
 INFORMED_STREAM = 6
 """Generator stream of a random choice of informed agents."""
+INFORMED_DIAGNOSTIC = DiagnosticSpec("informed", ("agent",), "bool",
+                                     long_name="steering toward a preferred g")
+"""The diagnostic informed agents add to their law's (in either engine)."""
 
 
 @dataclass(frozen=True)
@@ -183,8 +186,7 @@ class InformedLaw(LawWithMemory):
                 curvature[idx] += spec.weight * pull
             informed[idx] = True
         diagnostics = dict(controls.diagnostics)
-        diagnostics["informed"] = Diagnostic(("agent",), informed,
-                                             {"long_name": "steering toward a preferred g"})
+        diagnostics["informed"] = INFORMED_DIAGNOSTIC.of(informed)
         return InformedState(inner, tuple(goals)), Controls(curvature, diagnostics)
 
 

@@ -40,13 +40,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from biosteer.geometry.state import AgentState
-from biosteer.laws.base import Controls, Diagnostic, DiagnosticSpec, LawWithMemory
+from biosteer.laws.base import (
+    Controls,
+    Diagnostic,
+    DiagnosticSpec,
+    LawWithMemory,
+    declared_diagnostics,
+)
 from biosteer.neighbours.knn import check_k, knn
 from biosteer.units import DIMENSIONLESS, FREQUENCY, Dimension
 
@@ -144,6 +150,13 @@ ISM_DIAGNOSTICS: tuple[DiagnosticSpec, ...] = (
 """What the ISM returns in ``Controls.diagnostics`` (``spin_axis``: d - 1 entries)."""
 
 
+def ism_diagnostics(spin: Any, neighbours: Any, theta: Any, flock: float
+                    ) -> dict[str, Diagnostic]:
+    """The ISM's diagnostics (``ISM_DIAGNOSTICS``, in agent order) from their values."""
+    return declared_diagnostics(ISM_DIAGNOSTICS, {
+        "spin": spin, "neighbours": neighbours, "contrast": theta, "flock_contrast": flock})
+
+
 def _phi(x: FloatArray) -> FloatArray:
     """``(1 - e^-x) / x``, 1 at 0."""
     small = np.abs(x) < 1e-6
@@ -200,13 +213,7 @@ class InertialSpinLaw(LawWithMemory):
         norm = np.linalg.norm(total, axis=1)
         x_n = total / np.where(norm > 0, norm, 1.0)[:, None]
         theta = 1.0 - np.einsum("ij,ij->i", tangent, x_n)
-        diagnostics = {
-            "spin": Diagnostic(("agent", "spin_axis"), spin, ISM_DIAGNOSTICS[0].attrs()),
-            "neighbours": Diagnostic(("agent", "k"), index.astype(np.int64),
-                                     ISM_DIAGNOSTICS[1].attrs()),
-            "contrast": Diagnostic(("agent",), theta, ISM_DIAGNOSTICS[2].attrs()),
-            "flock_contrast": Diagnostic((), float(theta.sum()), ISM_DIAGNOSTICS[3].attrs()),
-        }
+        diagnostics = ism_diagnostics(spin, index.astype(np.int64), theta, float(theta.sum()))
         return ISMState(new, dt), Controls(curvature, diagnostics)
 
 

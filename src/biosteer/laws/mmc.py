@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from biosteer.geometry.state import AgentState
-from biosteer.laws.base import Controls, Diagnostic, DiagnosticSpec, Law
+from biosteer.laws.base import Controls, DiagnosticSpec, Law, declared_diagnostics
 from biosteer.units import DISSIPATION_GAIN, INVERSE_LENGTH, MMC_ENERGY
 
 FloatArray = NDArray[np.float64]
@@ -272,21 +272,11 @@ def mmc_controls(state: AgentState, params: MMCParams) -> Controls:
     e = energy_from_lambda(sv.rho, sv.lambda_, params.mu)
     u = float(dissipative_turn_rate(sv.lambda_, sv.gamma, e, params))
     curvature = (u / state.speed)[:, None]
-    diagnostics = {
-        "rho": Diagnostic((), float(sv.rho), {"units": "m", "long_name": "rho = |r_1 - r_2|"}),
-        "gamma": Diagnostic((), float(sv.gamma), {"units": "m/s", "long_name": "r.g / rho"}),
-        "lambda": Diagnostic((), float(sv.lambda_), {"units": "m/s", "long_name": "r.h / rho"}),
-        "delta": Diagnostic((), float(sv.delta), {"units": "m/s", "long_name": "|g|"}),
-        "energy": Diagnostic((), float(e), {"units": "m^4 s^-2",
-                                            "long_name": "E = rho^2 lambda^2 exp(-2 mu rho)"}),
-        "mmc_turn_rate": Diagnostic((), u, {"units": "rad/s",
-                                            "long_name": "common turning rate u = nu_i u_i"}),
-    }
+    values = {"rho": float(sv.rho), "gamma": float(sv.gamma), "lambda": float(sv.lambda_),
+              "delta": float(sv.delta), "energy": float(e), "mmc_turn_rate": u}
     if params.e_d is not None:
-        diagnostics["energy_target"] = Diagnostic(
-            (), float(params.e_d), {"units": "m^4 s^-2", "long_name": "E_d"}
-        )
-    return Controls(curvature, diagnostics)
+        values["energy_target"] = float(params.e_d)
+    return Controls(curvature, declared_diagnostics(MMC_DIAGNOSTICS, values))
 
 
 def make_mmc(params: MMCParams) -> Law:

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from biosteer.geometry.state import AgentState
-from biosteer.laws.base import Controls, Diagnostic, DiagnosticSpec, Law
+from biosteer.laws.base import Controls, Diagnostic, DiagnosticSpec, Law, declared_diagnostics
 from biosteer.neighbours.graph import communication_groups
 from biosteer.neighbours.knn import check_k, knn
 from biosteer.units import FREQUENCY, TIME
@@ -161,7 +161,6 @@ TVA_DIAGNOSTICS: tuple[DiagnosticSpec, ...] = (
 )
 """What ``tva_step_controls`` returns in ``Controls.diagnostics`` (``k`` has K_max + 1 entries)."""
 
-
 def tva_step_controls(state: AgentState, params: TVAParams) -> Controls:
     """Everything TVA computes for one step of ``state`` (pure)."""
     n = state.n
@@ -190,23 +189,17 @@ def tva_diagnostics(used: Any, fallback: Any, defined: Any, theta: Any, flock: f
     """The diagnostics of a TVA step (agent order): ``used`` (n, K_max + 1) neighbours (-1 =
     none), ``fallback``, ``defined``, ``theta`` (n,), ``flock`` = Theta(t), ``k`` in force, and
     the communication ``group`` (n,) labels when given (0, 1, ...)."""
-    diagnostics = {
-        "neighbours": Diagnostic(("agent", "k"), used,
-                                 {"long_name": "neighbours used (N_i), -1 = none"}),
-        "fallback": Diagnostic(("agent",), fallback,
-                               {"long_name": "Algorithm 1 used the K+1 neighbourhood"}),
-        "heading_defined": Diagnostic(("agent",), defined,
-                                      {"long_name": "x_N defined (non-zero mean velocity)"}),
-        "contrast": Diagnostic(("agent",), theta, {"long_name": "Theta_i = 1 - x_i . x_N"}),
-        "flock_contrast": Diagnostic((), flock, {"long_name": "Theta(t) = sum_i Theta_i"}),
-    }
+    values = {"neighbours": used, "fallback": fallback, "heading_defined": defined,
+              "contrast": theta, "flock_contrast": flock}
     if group is not None:
-        diagnostics["group"] = Diagnostic(
-            ("agent",), group, {"long_name": "connected component of the symmetrised K-NN graph"})
-        diagnostics["n_groups"] = Diagnostic((), int(group.max()) + 1,
-                                             {"long_name": "number of groups"})
-    diagnostics["k_used"] = Diagnostic((), k, {"long_name": "neighbourhood size K in force"})
-    return diagnostics
+        values.update(group=group, n_groups=int(group.max()) + 1)
+    values["k_used"] = k
+    return declared_diagnostics(TVA_DIAGNOSTICS, values)
+
+
+def group_diagnostics(group: Any, count: int) -> dict[str, Diagnostic]:
+    """TVA's ``group`` (the labels, (n,) or the kept agents') and ``n_groups`` diagnostics."""
+    return declared_diagnostics(TVA_DIAGNOSTICS, {"group": group, "n_groups": count})
 
 
 def make_tva(params: TVAParams) -> Law:

@@ -21,12 +21,31 @@ from numpy.typing import NDArray
 
 from biosteer.geometry.frames import frames_from_headings
 from biosteer.geometry.state import AgentState
-from biosteer.laws.base import Controls, Diagnostic, Law, StatefulLaw
+from biosteer.laws.base import (
+    Controls,
+    Diagnostic,
+    DiagnosticSpec,
+    Law,
+    StatefulLaw,
+    declared_diagnostics,
+)
 from biosteer.robots.model import PIONEER_3DX
 from biosteer.robots.protocol import Command, PoseBatch
 from biosteer.units import ANGLE, LENGTH, SPEED, TURN_RATE
 
 FloatArray = NDArray[np.float64]
+
+CONTROL_DIAGNOSTICS: tuple[DiagnosticSpec, ...] = (
+    DiagnosticSpec("curvature", ("agent",), "float64", "1/m", "law's u_i"),
+    DiagnosticSpec("law_turn_rate", ("agent",), "float64", "rad/s", "nu_i u_i from the law"),
+    DiagnosticSpec("sonar_triggered", ("agent",), "bool",
+                   long_name="sonar avoidance overrode the law"),
+    DiagnosticSpec("saturated", ("agent",), "bool",
+                   long_name="|turn rate| clipped to turn_rate_max"),
+    DiagnosticSpec("commanded_turn_rate", ("agent",), "float64", "rad/s", "turning rate sent"),
+)
+"""What ``control_step`` adds to the law's diagnostics (a robot log calls the
+loop's ``curvature`` ``law_curvature``: its ``curvature`` is the one sent)."""
 
 
 @dataclass(frozen=True)
@@ -201,17 +220,9 @@ def command_for(state: AgentState, controls: Controls, ranges: FloatArray,
     commanded = np.clip(wanted, -limit, limit)
     saturated = np.abs(wanted) > limit
     diagnostics = dict(controls.diagnostics)
-    diagnostics.update({
-        "curvature": Diagnostic(("agent",), u, {"units": "1/m", "long_name": "law's u_i"}),
-        "law_turn_rate": Diagnostic(("agent",), law_rate,
-                                    {"units": "rad/s", "long_name": "nu_i u_i from the law"}),
-        "sonar_triggered": Diagnostic(("agent",), triggered,
-                                      {"long_name": "sonar avoidance overrode the law"}),
-        "saturated": Diagnostic(("agent",), saturated,
-                                {"long_name": "|turn rate| clipped to turn_rate_max"}),
-        "commanded_turn_rate": Diagnostic(("agent",), commanded,
-                                          {"units": "rad/s", "long_name": "turning rate sent"}),
-    })
+    diagnostics.update(declared_diagnostics(CONTROL_DIAGNOSTICS, {
+        "curvature": u, "law_turn_rate": law_rate, "sonar_triggered": triggered,
+        "saturated": saturated, "commanded_turn_rate": commanded}))
     return Command(forward_speed=speed, turn_rate=commanded), diagnostics
 
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from biosteer.laws.base import DiagnosticSpec
+from biosteer.robots.controller import CONTROL_DIAGNOSTICS
 
 TICK_TYPE = "biosteer_msgs/msg/Tick"
 LAYOUT_RECORD = "biosteer.tick"
@@ -49,17 +50,8 @@ FIXED_FIELDS: tuple[tuple[str, str, str], ...] = (
 )
 """``(ROS 2 type, field, meaning)`` of the fields every tick has, whatever the law."""
 
-CONTROL_DIAGNOSTICS: tuple[DiagnosticSpec, ...] = (
-    DiagnosticSpec("curvature", ("agent",), "float64", "1/m", "law's u_i"),
-    DiagnosticSpec("law_turn_rate", ("agent",), "float64", "rad/s", "nu_i u_i from the law"),
-    DiagnosticSpec("sonar_triggered", ("agent",), "bool",
-                   long_name="sonar avoidance overrode the law"),
-    DiagnosticSpec("saturated", ("agent",), "bool",
-                   long_name="|turn rate| clipped to turn_rate_max"),
-    DiagnosticSpec("commanded_turn_rate", ("agent",), "float64", "rad/s", "turning rate sent"),
-)
-"""What ``robots.controller.control_step`` adds to the law's diagnostics. In the log, the
-loop's ``curvature`` is ``law_curvature``: ``curvature`` there is the one sent."""
+# In the log, the control loop's ``curvature`` (see ``CONTROL_DIAGNOSTICS``) is
+# ``law_curvature``: ``curvature`` there is the one sent.
 
 _LOG_NAMES = {"curvature": "law_curvature"}
 

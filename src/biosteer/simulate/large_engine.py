@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from biosteer.geometry.state import AgentState
 from biosteer.laws.base import Controls, Diagnostic
-from biosteer.laws.tva import TVAParams, tva_diagnostics
+from biosteer.laws.tva import TVAParams, group_diagnostics, tva_diagnostics
 from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid
 from biosteer.neighbours.knn import check_k, knn
 from biosteer.neighbours.numba_cache import kernel_threads
@@ -456,10 +456,7 @@ class LargeTVA:
         dg = self._diag
         group = np.empty(self.n, dtype=np.int64)
         count = int(gr.label_groups(dg["chosen"], dg["extra"], self.ids, group))
-        diagnostics["group"] = Diagnostic(
-            ("agent",), group if agents is None else group[agents],
-            {"long_name": "connected component of the symmetrised K-NN graph"})
-        diagnostics["n_groups"] = Diagnostic((), count, {"long_name": "number of groups"})
+        diagnostics.update(group_diagnostics(group if agents is None else group[agents], count))
 
     def _check_agents(self, agents: Any) -> IntArray:
         chosen = np.asarray(agents, dtype=np.int64)

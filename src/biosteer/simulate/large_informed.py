@@ -20,15 +20,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from biosteer.geometry.state import AgentState
-from biosteer.laws.base import Controls, Diagnostic
-from biosteer.laws.informed import InformedSpec, _turned
+from biosteer.laws.base import Controls
+from biosteer.laws.informed import INFORMED_DIAGNOSTIC, InformedSpec, _turned
 from biosteer.simulate.large_engine import LargeTVA
 from biosteer.simulate.large_ism import LargeISM, turning_rates
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-INFORMED_ATTRS = {"long_name": "steering toward a preferred g"}
 
 
 class LargeInformed:
@@ -129,5 +127,5 @@ class LargeInformed:
         state, controls = self.engine.snapshot(groups=groups, agents=agents)
         informed = self.informed.copy() if agents is None else self.informed[agents]
         diagnostics = dict(controls.diagnostics)
-        diagnostics["informed"] = Diagnostic(("agent",), informed, dict(INFORMED_ATTRS))
+        diagnostics["informed"] = INFORMED_DIAGNOSTIC.of(informed)
         return state, Controls(controls.curvature, diagnostics)

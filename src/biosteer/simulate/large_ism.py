@@ -21,8 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from biosteer.geometry.state import AgentState
-from biosteer.laws.base import Controls, Diagnostic
-from biosteer.laws.ism import ISM_DIAGNOSTICS, ISM_NOISE_STREAM, ISMParams, _phi, _psi
+from biosteer.laws.base import Controls
+from biosteer.laws.ism import ISM_NOISE_STREAM, ISMParams, _phi, _psi, ism_diagnostics
 from biosteer.laws.tva import TVAParams
 from biosteer.neighbours.numba_cache import kernel_threads
 from biosteer.simulate.large_engine import LargeTVA
@@ -205,13 +205,7 @@ class LargeISM:
             slot_of[self.tva.ids] = np.arange(self.n)
             slots = slot_of[np.asarray(agents, dtype=np.int64)]
             spin, theta = self._held[slots], self._theta[slots]
-        spec = ISM_DIAGNOSTICS
-        diagnostics = {
-            "spin": Diagnostic(("agent", "spin_axis"), spin, spec[0].attrs()),
-            "neighbours": Diagnostic(("agent", "k"), neighbours, spec[1].attrs()),
-            "contrast": Diagnostic(("agent",), theta, spec[2].attrs()),
-            "flock_contrast": Diagnostic((), self._summary["flock_contrast"], spec[3].attrs()),
-        }
+        diagnostics = ism_diagnostics(spin, neighbours, theta, self._summary["flock_contrast"])
         return state, Controls(curvature, diagnostics)
 
     def _scatter(self) -> tuple[AgentState, FloatArray, Any, FloatArray, FloatArray]:
