@@ -57,7 +57,8 @@ def test_engine_large_runs_a_testbed_scenario_as_ideal_agents(tmp_path: Path):
 def test_engine_large_with_an_explicit_robot_backend_is_still_refused(tmp_path: Path):
     res = invoke(["run", "tva-experiment-1", "--engine", "large", "--backend", "kinematic",
                   "--out", str(tmp_path), *SHORT])
-    assert "--engine large simulates ideal agents; drop --backend" in one_line_error(res)
+    said = one_line_error(res)
+    assert "--backend: the large engine simulates ideal agents; drop --backend" in said
 
 
 # --- 3. large-engine refusals come before the progress bar -----------------------------------

@@ -50,6 +50,40 @@ def test_every_result_carries_the_law_parameters_as_attributes():
     assert robots.attrs["law_mu"] == 1.0 and robots.attrs["backend"] == "kinematic"
 
 
+@pytest.mark.parametrize(("kwargs", "flags"), [
+    ({"store": "x.zarr"}, ["--store", "x.zarr"]),
+    ({"groups": False}, ["--no-groups"]),
+    ({"decimate": 3}, ["--decimate", "3"]),
+    ({"engine": "large", "backend": "mujoco"}, ["--engine", "large", "--backend", "mujoco"]),
+])
+def test_the_cli_refuses_run_options_in_plan_runs_words(kwargs, flags, tmp_path):
+    """One owner for the run options that do not go together (``check_run_options``): the
+    CLI says what ``plan_run`` says, its flags in place of the keywords."""
+    from click.testing import CliRunner
+
+    from biosteer.cli import main
+    from biosteer.cli.run import RUN_FLAGS
+    from biosteer.runs.entry import check_run_options
+
+    options = {"engine": "exact", "backend": "ideal", "store": None, "decimate": 1,
+               "groups": True, **kwargs}
+    sc = load_scenario("tva-flocking", ["duration=1.0"])
+    said = {}
+    for names in (None, RUN_FLAGS):
+        with pytest.raises(ConfigError) as refused:
+            check_run_options(**options, **({} if names is None else {"names": names}))
+        said[names is None] = str(refused.value)
+    with pytest.raises(ConfigError) as refused:
+        plan_run(sc, **kwargs)
+    assert str(refused.value) == said[True]
+    res = CliRunner().invoke(main, ["run", "tva-flocking", "--out", str(tmp_path / "o"),
+                                    *flags])
+    assert res.exit_code == 2
+    assert res.output.strip() == f"Error: {said[False]}"
+    assert said[False] != said[True]  # the CLI's names its flags
+    assert not (tmp_path / "o").exists()
+
+
 def test_run_refuses_what_cannot_run_before_it_starts():
     sc = load_scenario("tva-flocking", ["duration=1.0"])
     with pytest.raises(ConfigError, match=r"^store: streaming to Zarr is for engine large"):

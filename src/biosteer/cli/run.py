@@ -17,6 +17,10 @@ from biosteer.cli.common import (
     user_errors,
 )
 
+RUN_FLAGS = {"engine": "--engine", "backend": "--backend", "store": "--store",
+             "decimate": "--decimate", "groups": "--no-groups"}
+"""The flags of ``run``'s options, for the checks ``biosteer.runs`` owns."""
+
 
 def figures_folder(store: Path) -> Path:
     """Where the figures of the Zarr store ``X.zarr`` go: ``X-figures/`` beside it."""
@@ -69,18 +73,13 @@ def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figu
     """
     from biosteer.io.netcdf import save_result
     from biosteer.runs import execute, plan_run
+    from biosteer.runs.entry import check_run_options
     from biosteer.scenarios.spec import load_scenario
     from biosteer.viz.trajectories import save_run_figures
 
-    if decimate != 1 and store is None:
-        raise click.UsageError("--decimate: agent decimation needs --store PATH.zarr "
-                               "(with --engine large)")
-    if no_groups and engine != "large":
-        raise click.UsageError("--no-groups applies to --engine large only")
-    if store is not None and engine != "large":
-        raise click.UsageError("--store streams the large engine: add --engine large")
-    if engine == "large" and backend not in (None, "ideal"):
-        raise click.UsageError("--engine large simulates ideal agents; drop --backend")
+    with user_errors():  # before the optional dependencies are asked for
+        check_run_options(engine, backend or "ideal", store, decimate, not no_groups,
+                          names=RUN_FLAGS)
     if engine == "large":
         require("--engine large", "numba")
     if store is not None:

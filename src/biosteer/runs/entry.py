@@ -94,6 +94,35 @@ def check_large(sc: Scenario) -> None:
                           f"inertial spin model), got {sc.law!r}; use engine exact")
 
 
+OPTION_NAMES = {"engine": "engine", "backend": "backend", "store": "store",
+                "decimate": "decimate", "groups": "groups"}
+"""How ``check_run_options`` names the options: ``plan_run``'s keywords (the CLI passes its
+flags)."""
+
+
+def check_run_options(engine: str, backend: str, store: object, decimate: int, groups: bool,
+                      names: Mapping[str, str] = OPTION_NAMES) -> None:
+    """Refuse run options that are unknown or do not go together, whatever the scenario:
+    ``ConfigError`` naming the option as ``names`` spells it. ``backend`` is the one chosen
+    (``"ideal"`` for none), ``store`` None for none."""
+    e, b, s, d, g = (names[key] for key in ("engine", "backend", "store", "decimate", "groups"))
+    if engine not in ENGINES:
+        raise ConfigError(f"{e}: must be one of {', '.join(ENGINES)}, got {engine!r}")
+    if backend not in BACKENDS:
+        raise ConfigError(f"{b}: must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if decimate < 1:
+        raise ConfigError(f"{d}: must be >= 1, got {decimate}")
+    if engine != "large":
+        if store is not None:
+            raise ConfigError(f"{s}: streaming to Zarr is for {e} large")
+        if not groups:
+            raise ConfigError(f"{g}: skipping the group labels is for {e} large only")
+    elif backend != "ideal":
+        raise ConfigError(f"{b}: the large engine simulates ideal agents; drop {b}")
+    if decimate != 1 and store is None:
+        raise ConfigError(f"{d}: agent decimation needs a {s} ({e} large)")
+
+
 def plan_run(sc: Scenario, *, engine: str = "exact", backend: str | None = None,
              store: str | os.PathLike[str] | None = None, decimate: int = 1,
              groups: bool = True) -> RunPlan:
@@ -102,26 +131,12 @@ def plan_run(sc: Scenario, *, engine: str = "exact", backend: str | None = None,
     Everything that can be refused is refused here, before a folder is made, a physics model
     is built or an engine compiles: ``ConfigError`` naming the key or option.
     """
-    if engine not in ENGINES:
-        raise ConfigError(f"engine: must be one of {', '.join(ENGINES)}, got {engine!r}")
     if backend == "scenario":
         backend = None if sc.testbed is None else str(sc.testbed.get("backend", "kinematic"))
         if engine == "large":
             backend = None  # the large engine simulates ideal agents, whatever [testbed] says
     chosen = backend or "ideal"
-    if chosen not in BACKENDS:
-        raise ConfigError(f"backend: must be one of {', '.join(BACKENDS)}, got {chosen!r}")
-    if decimate < 1:
-        raise ConfigError(f"decimate: must be >= 1, got {decimate}")
-    if engine != "large":
-        if store is not None:
-            raise ConfigError("store: streaming to Zarr is for engine large")
-        if not groups:
-            raise ConfigError("groups: skipping the group labels is for engine large only")
-    elif chosen != "ideal":
-        raise ConfigError("backend: the large engine simulates ideal agents; drop the backend")
-    if decimate != 1 and store is None:
-        raise ConfigError("decimate: agent decimation needs a store (engine large)")
+    check_run_options(engine, chosen, store, decimate, groups)
     steps = n_steps_for(sc.duration, sc.dt)
     if engine == "large":
         check_large(sc)
