@@ -67,3 +67,28 @@ def test_log2nc_reads_a_bag_directory(tmp_path: Path) -> None:
     empty.mkdir()
     with pytest.raises(ValueError, match=r"without an \.mcap file"):
         log_to_dataset(empty)
+
+
+@pytest.mark.parametrize("as_directory", [False, True], ids=["mcap-file", "rosbag2-dir"])
+def test_each_topic_says_the_qos_it_offers_live(tmp_path: Path, as_directory: bool) -> None:
+    """rosbags reads each topic's ``offered_qos_profiles`` (the MCAP channel's metadata, or
+    metadata.yaml): poses best effort, commands and ticks reliable; what ``ros2 bag play``
+    would offer on replay."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.interfaces import QosDurability, QosHistory, QosReliability
+    from rosbags.typesys import Stores, get_typestore
+
+    path = tmp_path / ("run" if as_directory else "run.mcap")
+    _write(path, 5)
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        offered = {c.topic: c.ext.offered_qos_profiles  # type: ignore[union-attr]
+                   for c in reader.connections}
+    assert set(offered) == set(_expected())
+    for topic, profiles in offered.items():
+        assert len(profiles) == 1, topic
+        qos = profiles[0]
+        want = QosReliability.BEST_EFFORT if topic.endswith("/pose") else QosReliability.RELIABLE
+        assert qos.reliability == want, topic
+        assert qos.history == QosHistory.KEEP_LAST and qos.depth == 10, topic
+        assert qos.durability == QosDurability.VOLATILE, topic
+        assert qos.deadline.sec == 9223372036 and qos.deadline.nsec == 854775807, topic

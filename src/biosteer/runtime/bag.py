@@ -1,8 +1,9 @@
 """rosbag2 directories around biosteer's MCAP logs (``deploy --log DIR``).
 
 ``ros2 bag play`` and ``ros2 bag info`` open a bag *directory*: the storage files plus a
-``metadata.yaml`` listing the storage plugin, every topic with its type, serialization format
-and message count, the start time and duration, and the files. ``deploy --log run.mcap``
+``metadata.yaml`` listing the storage plugin, every topic with its type, serialization format,
+offered QoS (``runtime.qos``, as the MCAP channel records it) and message count, the start time
+and duration, and the files. ``deploy --log run.mcap``
 writes one MCAP file (Foxglove, rosbags and recent rosbag2 read it as it is);
 ``deploy --log run`` (a name without ``.mcap``) writes the rosbag2 directory ``run/`` with
 ``run/run_0.mcap`` and, when the log is closed, ``run/metadata.yaml`` (format version 5, which
@@ -65,6 +66,11 @@ def _yaml(value: Any, indent: int = 0) -> list[str]:
 
 
 def _scalar(value: Any) -> str:
+    if isinstance(value, str) and "\n" in value:
+        # a multi-line string (offered_qos_profiles), double-quoted with escapes as rosbag2
+        # writes it (a single-quoted one would fold its line breaks into spaces)
+        escaped = value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+        return f'"{escaped}"'
     if isinstance(value, str):
         return '""' if not value else "'" + value.replace("'", "''") + "'"
     if isinstance(value, list | dict):
@@ -92,7 +98,8 @@ def write_metadata(directory: str | Path, mcap_file: str | Path) -> Path:
             "topic_metadata": {"name": channel.topic,
                                "type": schema.name if schema is not None else "",
                                "serialization_format": channel.message_encoding,
-                               "offered_qos_profiles": ""},
+                               "offered_qos_profiles":
+                                   channel.metadata.get("offered_qos_profiles", "")},
             "message_count": int(stats.channel_message_counts.get(channel_id, 0)),
         })
     name = Path(mcap_file).name

@@ -27,11 +27,12 @@ import ipaddress
 import os
 import socket
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
 from biosteer.config.errors import ConfigError
+from biosteer.runtime.qos import DEFAULT, LATCHED, SENSOR_DATA, TopicQos
 
 # DDS allows domain ids 0..232 with the default port mapping (7400 + 250 * id must fit in 16 bits).
 MAX_DOMAIN_ID = 232
@@ -274,40 +275,33 @@ def _announce() -> None:
                        [g for k, g, _ in _endpoints if k == "writer"])
 
 
-def reliable_qos(depth: int = 10) -> Any:
-    """ROS 2 default QoS: reliable, keep-last ``depth`` (10), volatile."""
+def dds_qos(profile: TopicQos) -> Any:
+    """Cyclone's QoS for ``profile`` (``biosteer.runtime.qos``, where the profiles live)."""
     from cyclonedds.core import Policy, Qos
     from cyclonedds.util import duration
 
-    return Qos(
-        Policy.Reliability.Reliable(duration(milliseconds=100)),
-        Policy.History.KeepLast(depth),
-        Policy.Durability.Volatile,
-    )
+    reliability = (Policy.Reliability.Reliable(duration(milliseconds=100)) if profile.reliable
+                   else Policy.Reliability.BestEffort)
+    durability = (Policy.Durability.TransientLocal if profile.transient_local
+                  else Policy.Durability.Volatile)
+    return Qos(reliability, Policy.History.KeepLast(profile.depth), durability)
+
+
+def reliable_qos(depth: int = DEFAULT.depth) -> Any:
+    """ROS 2 default QoS (``qos.DEFAULT``): reliable, keep-last ``depth`` (10), volatile."""
+    return dds_qos(replace(DEFAULT, depth=depth))
 
 
 def latched_qos() -> Any:
-    """The e-stop's QoS: reliable, transient local, keep-last 1 (a reader created later gets
-    the last value of every live writer)."""
-    from cyclonedds.core import Policy, Qos
-    from cyclonedds.util import duration
-
-    return Qos(
-        Policy.Reliability.Reliable(duration(milliseconds=100)),
-        Policy.History.KeepLast(1),
-        Policy.Durability.TransientLocal,
-    )
+    """The e-stop's QoS (``qos.LATCHED``): reliable, transient local, keep-last 1 (a reader
+    created later gets the last value of every live writer)."""
+    return dds_qos(LATCHED)
 
 
-def best_effort_qos(depth: int = 10) -> Any:
-    """Sensor-data QoS (motion-capture poses, sonar): best effort, keep-last ``depth``."""
-    from cyclonedds.core import Policy, Qos
-
-    return Qos(
-        Policy.Reliability.BestEffort,
-        Policy.History.KeepLast(depth),
-        Policy.Durability.Volatile,
-    )
+def best_effort_qos(depth: int = SENSOR_DATA.depth) -> Any:
+    """Sensor-data QoS (``qos.SENSOR_DATA``; motion-capture poses, sonar): best effort,
+    keep-last ``depth``."""
+    return dds_qos(replace(SENSOR_DATA, depth=depth))
 
 
 def writer(config: DdsConfig, ros_topic: str, msg_type: type, qos: Any) -> Any:

@@ -108,13 +108,12 @@ class GraphAnnouncer:
     """
 
     def __init__(self, dp: Any) -> None:
-        from cyclonedds.core import Policy, Qos
         from cyclonedds.pub import DataWriter
         from cyclonedds.topic import Topic
-        from cyclonedds.util import duration
 
-        qos = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),
-                  Policy.History.KeepLast(1), Policy.Durability.TransientLocal)
+        from biosteer.runtime.dds import latched_qos
+
+        qos = latched_qos()  # as rmw_dds_common: reliable, transient local, keep-last 1
         self._participant = dp.guid.bytes
         self._writer = DataWriter(dp, Topic(dp, DISCOVERY_TOPIC, ParticipantEntitiesInfo,
                                             qos=qos), qos=qos)

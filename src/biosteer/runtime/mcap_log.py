@@ -34,6 +34,7 @@ import xarray as xr
 
 from biosteer.laws.base import DiagnosticSpec
 from biosteer.robots.protocol import Command, PoseBatch
+from biosteer.runtime.qos import DEFAULT, SENSOR_DATA, TopicQos, offered_qos_profiles
 from biosteer.runtime.tick_schema import (
     FIXED_SIZES,
     LAYOUT_RECORD,
@@ -47,6 +48,10 @@ TICK_TOPIC = "/biosteer/tick"
 
 def _ns(t: float) -> int:
     return round(t * 1e9)
+
+
+def _offered(qos: TopicQos) -> dict[str, str]:
+    return {"offered_qos_profiles": offered_qos_profiles(qos)}
 
 
 class McapLogger:
@@ -90,15 +95,18 @@ class McapLogger:
         self._writer.add_metadata(LAYOUT_RECORD, {"diagnostics": self.layout.to_json()})
         self._sizes: dict[str, int] = {"agent": len(self.names), **FIXED_SIZES}
         self._channels: dict[str, int] = {}
-        for cls, topic_fmt in ((PoseStamped, "/{}/pose"), (Twist, "/{}/cmd_vel")):
+        # each channel says what its topic offers live (the MCAP ros2 profile asks for it;
+        # rosbag2 plays a log back with it)
+        for cls, topic_fmt, qos in ((PoseStamped, "/{}/pose", SENSOR_DATA),
+                                    (Twist, "/{}/cmd_vel", DEFAULT)):
             schema = self._schema(cls, MSG_DEFINITIONS)
             for name in self.names:
                 self._channels[topic_fmt.format(name)] = self._writer.register_channel(
-                    topic_fmt.format(name), "cdr", schema)
+                    topic_fmt.format(name), "cdr", schema, _offered(qos))
         tick_schema = self._writer.register_schema(TICK_TYPE, "ros2msg",
                                                    self.layout.definition().encode())
         self._channels[TICK_TOPIC] = self._writer.register_channel(TICK_TOPIC, "cdr",
-                                                                   tick_schema)
+                                                                   tick_schema, _offered(DEFAULT))
         self.flush_interval = float(flush_interval)
         self._last_flush = time.monotonic()
         self._sequence = 0
