@@ -71,6 +71,7 @@ def test_ros2_graph_lists_biosteer_nodes(domain: int, tmp_path: Path) -> None:
         assert f"/{name}/pose" in topics(subs["biosteer_deploy"])
         assert f"/{name}/sonar" in topics(subs["biosteer_deploy"])
     assert topics(subs["biosteer_deploy"])["/estop"] == ["std_msgs/msg/Bool"]
+    assert topics(pubs["biosteer_deploy"])["/rosout"] == ["rcl_interfaces/msg/Log"]
     assert topics(pubs["biosteer_estop"])["/estop"] == ["std_msgs/msg/Bool"]
     assert "ros_discovery_info" not in str(pubs)
 
@@ -107,6 +108,36 @@ def test_rclpy_lab_drives_deploy(domain: int, tmp_path: Path, pose_qos: str) -> 
     assert types["/p1/cmd_vel"] == "geometry_msgs/msg/Twist"
     assert types["/biosteer/tick"] == "biosteer_msgs/msg/Tick"
     assert set(counts.values()) == {int(ticks[0].split()[-1])}, (counts, ticks)
+
+
+def test_rclpy_console_reads_deploys_notices_on_rosout(domain: int, tmp_path: Path) -> None:
+    """deploy logs to /rosout as a ROS 2 node does: an rclpy subscriber (rqt_console's QoS)
+    that joins after deploy started still gets its drivers' warning (transient local), then
+    the e-stop it engages itself, as WARN lines under deploy's node name."""
+    import time
+
+    from biosteer.runtime.deploy import DRIVER_WARNING
+
+    lab = _lab(tmp_path, NAMES)
+    args = [str(lab), "--set", f"dds.domain_id={domain}"]
+    with running([BIOSTEER, "testbed", *args], domain, tmp_path / "tb.log"), \
+            running([BIOSTEER, "deploy", *args, "--duration", "0", "--log", ""], domain,
+                    tmp_path / "deploy.log") as deploy:
+        time.sleep(3.0)  # deploy has connected and published its first line
+        result = run_node("rclpy_rosout.py", domain, tmp_path, "biosteer_deploy", "6")
+        code = stop(deploy, signal.SIGINT, timeout=20)
+    text = (tmp_path / "deploy.log").read_text()
+    (tmp_path / "rosout.json").write_text(json.dumps(result, indent=1))
+    assert code == 0, text[-2000:]
+    lines = result["lines"]
+    assert isinstance(lines, list), result
+    said = [(line["level"], line["msg"]) for line in lines]
+    assert (30, DRIVER_WARNING) in said, said
+    first = next(line for line in lines if line["msg"] == DRIVER_WARNING)
+    assert first["stamp"] < result["listener_started"], result  # sent before it joined
+    estop = [level for level, msg in said if "e-stop" in msg]
+    assert estop and set(estop) == {30}, said
+    assert "e-stop" in text  # the same line on the operator's terminal
 
 
 @pytest.fixture(name="client", scope="module")

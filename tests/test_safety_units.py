@@ -204,7 +204,9 @@ def test_losing_some_robots_is_reported_once_and_all_stops_the_run() -> None:
 
     robots = FakeRobots(2)
     safe = SafeBackend(robots, PERIOD)
-    state = DeployState(("r0", "r1"), 0.0, lost_timeout=0.2)
+    rosout: list[tuple[int, str]] = []
+    state = DeployState(("r0", "r1"), 0.0, lost_timeout=0.2,
+                        rosout=lambda level, line: rosout.append((level, line)))
     lines: list[str] = []
     for k in range(30):
         robots.t += PERIOD
@@ -217,6 +219,7 @@ def test_losing_some_robots_is_reported_once_and_all_stops_the_run() -> None:
         assert not state.all_lost(robots.t)
     assert lines == ["deploy: r0: no fresh pose for 0.2 s; stopped until its poses return",
                      "deploy: r0: fresh poses again"]
+    assert rosout == [(30, lines[0]), (20, lines[1])]  # WARN lost, INFO back (/rosout levels)
     assert state.watchdog_ticks[0] > 10 and state.watchdog_ticks[1] == 0
     for _ in range(10):
         robots.t += PERIOD

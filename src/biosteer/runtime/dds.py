@@ -254,6 +254,15 @@ def set_node(name: str | None, namespace: str = "/") -> None:
         _announce()
 
 
+def node_name() -> str | None:
+    """The ROS 2 node this process announces (``set_node``), as rcl names its logger:
+    ``name``, or ``ns.name`` under a namespace; None when it announces none."""
+    if _node is None:
+        return None
+    name, namespace = _node
+    return ".".join([*namespace.strip("/").split("/"), name]).lstrip(".")
+
+
 def _register(kind: str, entity: Any) -> Any:
     """Remember a new reader or writer (by GUID, without keeping it alive) and re-announce."""
     _endpoints.append((kind, entity.guid.bytes, weakref.ref(entity)))
@@ -284,7 +293,10 @@ def dds_qos(profile: TopicQos) -> Any:
                    else Policy.Reliability.BestEffort)
     durability = (Policy.Durability.TransientLocal if profile.transient_local
                   else Policy.Durability.Volatile)
-    return Qos(reliability, Policy.History.KeepLast(profile.depth), durability)
+    policies = [reliability, Policy.History.KeepLast(profile.depth), durability]
+    if profile.lifespan is not None:
+        policies.append(Policy.Lifespan(duration(seconds=profile.lifespan)))
+    return Qos(*policies)
 
 
 def reliable_qos(depth: int = DEFAULT.depth) -> Any:

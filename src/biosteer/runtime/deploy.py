@@ -23,6 +23,7 @@ import xarray as xr
 from biosteer.robots.protocol import EstopBackend, PoseBatch, RobotBackend, WallClockBackend
 from biosteer.robots.safety import SafeBackend
 from biosteer.runtime.lab import Lab, lab_attrs
+from biosteer.runtime.rosout import INFO, WARN
 from biosteer.simulate.engine import n_steps_for
 
 
@@ -108,6 +109,7 @@ class DeployState:
     estop : per tick, whether the e-stop was engaged.
     lost_all : the message when every robot was lost ("" otherwise).
     shown, estop_shown : int, notices of the safety layer and e-stop events already reported.
+    rosout : called with (level, line) for each line reported, or None (``runtime.rosout``).
     """
 
     names: tuple[str, ...]
@@ -124,6 +126,7 @@ class DeployState:
     lost_all: str = ""
     shown: int = 0
     estop_shown: int = 0
+    rosout: Callable[[int, str], None] | None = None
 
     def __post_init__(self) -> None:
         n = len(self.names)
@@ -143,19 +146,25 @@ class DeployState:
         self.watchdog_ticks += (~fresh).astype(np.int64)
         self.last_fresh = np.where(fresh | np.isnan(self.last_fresh), now, self.last_fresh)
         for i in np.nonzero(fresh & self.lost)[0]:
-            report(f"deploy: {self.names[i]}: fresh poses again")
+            self.say(report, INFO, f"deploy: {self.names[i]}: fresh poses again")
             self.lost[i] = False
         gone = ~fresh & ~self.lost & (now - self.last_fresh > self.lost_timeout)
         for i in np.nonzero(gone)[0]:
-            report(f"deploy: {self.names[i]}: no fresh pose for {self.lost_timeout:g} s; "
-                   "stopped until its poses return")
+            self.say(report, WARN, f"deploy: {self.names[i]}: no fresh pose for "
+                     f"{self.lost_timeout:g} s; stopped until its poses return")
             self.lost[i] = True
         for line in safe.audit.notices[self.shown:]:
-            report(f"deploy: {line}")
+            self.say(report, WARN, f"deploy: {line}")
         self.shown = len(safe.audit.notices)
         for line in estop_events[self.estop_shown:]:
-            report(f"deploy: {line}")
+            self.say(report, WARN, f"deploy: {line}")
         self.estop_shown = len(estop_events)
+
+    def say(self, report: Callable[[str], None], level: int, line: str) -> None:
+        """``line`` to the operator, and to ``/rosout`` at ``level`` when it is on."""
+        report(line)
+        if self.rosout is not None:
+            self.rosout(level, line)
 
     def all_lost(self, now: float) -> bool:
         """True (and ``lost_all`` set) once no robot has had a fresh pose for
@@ -234,12 +243,16 @@ def deploy(
         logger = McapLogger(path, lab.names, lab.log.flush_interval,
                             metadata={k: str(v) for k, v in lab_attrs(lab).items()})
     report(DRIVER_WARNING)
+    rosout = None
     try:
         if backend is None:
             from biosteer.runtime import dds
             from biosteer.runtime.ros2_backend import Ros2Backend
+            from biosteer.runtime.rosout import Rosout
 
             dds.configure(lab.dds)
+            rosout = Rosout(lab.dds)
+            rosout.log(WARN, DRIVER_WARNING)
             backend = Ros2Backend.from_lab(lab, wait=start_timeout)
         if isinstance(backend, EstopBackend):
             backend.settle_estop()  # a held e-stop reaches us before anything moves
@@ -250,7 +263,8 @@ def deploy(
     safe = SafeBackend(backend, lab.period, lab.limits, lab.arena,
                        estop=backend.estop_engaged if isinstance(backend, EstopBackend) else None)
     offset = backend.wall_offset if isinstance(backend, WallClockBackend) else 0.0
-    state = DeployState(lab.names, float(offset), lost_timeout)
+    state = DeployState(lab.names, float(offset), lost_timeout,
+                        rosout=None if rosout is None else rosout.log)
     events: Callable[[], Sequence[str]] = (backend.estop_events
                                            if isinstance(backend, EstopBackend) else tuple)
 

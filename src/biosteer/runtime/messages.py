@@ -200,10 +200,25 @@ def _definitions() -> dict[str, str]:
 MSG_DEFINITIONS: dict[str, str] = _definitions()
 """ROS 2 message definition text (nested types concatenated, as rosbag2 stores them)."""
 
+@dataclass
+class Log(IdlStruct, typename="rcl_interfaces::msg::dds_::Log_"):
+    """``rcl_interfaces/msg/Log``: one line of a node's log, as published on ``/rosout``
+    (``level``: 10 debug, 20 info, 30 warn, 40 error, 50 fatal; ``name``: the logger)."""
+
+    stamp: Time = field(default_factory=Time)
+    level: uint8 = 20
+    name: str = ""
+    msg: str = ""
+    file: str = ""
+    function: str = ""
+    line: uint32 = 0
+
+
 ROS_TYPES: dict[type[IdlStruct], str] = {
     Twist: "geometry_msgs/msg/Twist",
     PoseStamped: "geometry_msgs/msg/PoseStamped",
     Range: "sensor_msgs/msg/Range",
     Bool: "std_msgs/msg/Bool",
+    Log: "rcl_interfaces/msg/Log",
 }
 """The ROS 2 type name of each message class written by biosteer."""

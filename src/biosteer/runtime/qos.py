@@ -26,15 +26,19 @@ class TopicQos:
     depth : int, keep-last history depth, >= 1.
     transient_local : bool, a reader created later gets the last sample of each live writer
         (else volatile).
+    lifespan : float, s, how long a sample stays deliverable; None: for ever.
     """
 
     reliable: bool
     depth: int
     transient_local: bool = False
+    lifespan: float | None = None
 
     def __post_init__(self) -> None:
         if not self.depth >= 1:
             raise ValueError(f"depth: must be >= 1, got {self.depth!r}")
+        if self.lifespan is not None and not self.lifespan > 0:
+            raise ValueError(f"lifespan: must be > 0 s or None, got {self.lifespan!r}")
 
 
 DEFAULT = TopicQos(reliable=True, depth=10)
@@ -43,6 +47,9 @@ SENSOR_DATA = TopicQos(reliable=False, depth=10)
 """Sensor data (motion-capture poses, sonar): best effort, keep-last 10."""
 LATCHED = TopicQos(reliable=True, depth=1, transient_local=True)
 """The e-stop: reliable, transient local, keep-last 1."""
+ROSOUT = TopicQos(reliable=True, depth=1000, transient_local=True, lifespan=10.0)
+"""``/rosout``, as rcl offers it (``rmw_qos_profile_rosout_default``): a console started a
+little later still gets the last 10 s."""
 
 # rmw/types.h
 _KEEP_LAST = 1
@@ -65,8 +72,13 @@ def offered_qos_profiles(qos: TopicQos) -> str:
         f"  reliability: {_RELIABLE if qos.reliable else _BEST_EFFORT}",
         f"  durability: {_TRANSIENT_LOCAL if qos.transient_local else _VOLATILE}",
     ]
-    for policy in ("deadline", "lifespan"):
-        lines += [f"  {policy}:", f"    sec: {sec}", f"    nsec: {nsec}"]
+    lines += ["  deadline:", f"    sec: {sec}", f"    nsec: {nsec}"]
+    if qos.lifespan is None:
+        lines += ["  lifespan:", f"    sec: {sec}", f"    nsec: {nsec}"]
+    else:
+        whole = int(qos.lifespan)
+        part = round((qos.lifespan - whole) * 1e9)
+        lines += ["  lifespan:", f"    sec: {whole}", f"    nsec: {part}"]
     lines.append(f"  liveliness: {_AUTOMATIC}")
     lines += ["  liveliness_lease_duration:", f"    sec: {sec}", f"    nsec: {nsec}"]
     lines.append("  avoid_ros_namespace_conventions: false")
