@@ -294,6 +294,12 @@ def dds_qos(profile: TopicQos) -> Any:
     durability = (Policy.Durability.TransientLocal if profile.transient_local
                   else Policy.Durability.Volatile)
     policies = [reliability, Policy.History.KeepLast(profile.depth), durability]
+    if profile.transient_local:
+        # what a late reader gets follows Cyclone's durability-service history (default
+        # keep-last 1), not the writer's: without this a reader joining after two lines on
+        # /rosout got only the last (tests/test_ros_rosout.py)
+        policies.append(Policy.DurabilityService(0, Policy.History.KeepLast(profile.depth),
+                                                 -1, -1, -1))
     if profile.lifespan is not None:
         policies.append(Policy.Lifespan(duration(seconds=profile.lifespan)))
     return Qos(*policies)

@@ -9,7 +9,9 @@ there too, under its node's name (``dds.node_name``).
 
 from __future__ import annotations
 
+import sys
 import time
+from collections.abc import Callable
 
 from biosteer.runtime import dds
 from biosteer.runtime.qos import ROSOUT
@@ -27,13 +29,20 @@ class Rosout:
     ----------
     config : DdsConfig of the participant.
     name : logger name; default the announced node's (``dds.node_name``), else ``biosteer``.
+    on_failure : called with a line for the first write that fails (a log line must never
+        stop a control loop: ``log`` raises nothing, counts the failures in ``failures`` and
+        goes on with the next line). Default: stderr.
     """
 
-    def __init__(self, config: dds.DdsConfig, name: str | None = None) -> None:
+    def __init__(self, config: dds.DdsConfig, name: str | None = None,
+                 on_failure: Callable[[str], None] | None = None) -> None:
         from biosteer.runtime.messages import Log
 
         self._log = Log
         self.name = name or dds.node_name() or "biosteer"
+        self._on_failure = on_failure or (lambda line: print(line, file=sys.stderr, flush=True))
+        self.failures = 0
+        """Lines that could not be published."""
         self._writer = dds.writer(config, ROSOUT_TOPIC, Log, dds.dds_qos(ROSOUT))
 
     def log(self, level: int, text: str, function: str = "") -> None:
@@ -42,5 +51,11 @@ class Rosout:
 
         if level not in (DEBUG, INFO, WARN, ERROR, FATAL):
             raise ValueError(f"level: must be one of 10, 20, 30, 40, 50, got {level!r}")
-        self._writer.write(self._log(stamp=Time.from_seconds(time.time()), level=level,
-                                     name=self.name, msg=text, function=function))
+        try:
+            self._writer.write(self._log(stamp=Time.from_seconds(time.time()), level=level,
+                                         name=self.name, msg=text, function=function))
+        except Exception as err:  # whatever DDS raises: the loop goes on
+            self.failures += 1
+            if self.failures == 1:
+                self._on_failure(f"{self.name}: {ROSOUT_TOPIC}: a line could not be published "
+                                 f"({type(err).__name__}: {err}); the run goes on")
