@@ -86,6 +86,15 @@ def test_timestep_that_does_not_divide_the_period_is_refused():
     config = replace(EXACT, mujoco=MujocoModelParams(timestep=0.003))
     with pytest.raises(ValueError, match=r"mujoco.timestep: 0.003 s does not divide"):
         MujocoBackend(np.zeros((1, 2)), np.zeros(1), config)
+    # the configuration of a MuJoCo test-bed refuses it on load, with the kinematic
+    # physics_dt's rule and words (testbed.config.whole_steps)
+    with pytest.raises(ValueError, match=r"^mujoco.timestep: 0.003 s does not divide the "
+                       r"control period 0.04 s into whole steps \(13.3333\); use period / k "
+                       r"for a whole k, e.g. 0.00285714 s$"):
+        replace(EXACT, backend="mujoco", mujoco=MujocoModelParams(timestep=0.003))
+    with pytest.raises(ValueError, match=r"^physics_dt: 0.003 s does not divide the control "
+                       r"period 0.04 s into whole steps"):
+        replace(EXACT, physics_dt=0.003)
 
 
 @pytest.mark.parametrize(

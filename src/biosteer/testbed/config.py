@@ -49,6 +49,25 @@ def _finite(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
+def whole_steps(period: float, step: Any, name: str) -> int:
+    """Physics steps of ``step`` s in one control ``period``: the one rule for the kinematic
+    ``physics_dt`` and MuJoCo's ``mujoco.timestep``. ``ValueError`` naming ``name`` unless
+    ``step`` is in (0, period] and divides it into whole steps.
+
+    >>> whole_steps(0.04, 0.002, "mujoco.timestep")
+    20
+    """
+    if not (_finite(step) and 0 < step <= period):
+        raise ValueError(f"{name}: must be in (0, {period:g}] s, got {step!r}")
+    ratio = period / step
+    whole = round(ratio)
+    if abs(ratio - whole) > 1e-9 * ratio:
+        raise ValueError(f"{name}: {step:g} s does not divide the control period {period:g} s "
+                         f"into whole steps ({ratio:.6g}); use period / k for a whole k, e.g. "
+                         f"{period / math.ceil(ratio):.6g} s")
+    return int(whole)
+
+
 @dataclass(frozen=True)
 class MocapConfig:
     """``[testbed.mocap]``: the motion-capture model (a Vicon system, paper section 5).
@@ -269,12 +288,9 @@ class TestbedConfig:
         _check(_finite(self.rate_hz) and self.rate_hz > 0,
                f"rate_hz: must be > 0 Hz, got {self.rate_hz!r}")
         period = 1.0 / self.rate_hz
-        _check(_finite(self.physics_dt) and 0 < self.physics_dt <= period,
-               f"physics_dt: must be in (0, {period:g}] s, got {self.physics_dt!r}")
-        ratio = period / self.physics_dt
-        _check(abs(ratio - round(ratio)) < 1e-9 * ratio,
-               f"physics_dt: {self.physics_dt:g} s does not divide the control period "
-               f"{period:g} s into whole steps")
+        whole_steps(period, self.physics_dt, "physics_dt")
+        if self.backend == "mujoco":  # refused on load, not when the model is built
+            whole_steps(period, self.mujoco.timestep, "mujoco.timestep")
         _check(_finite(self.actuation_latency) and self.actuation_latency >= 0,
                f"actuation_latency: must be >= 0 s, got {self.actuation_latency!r}")
         _check(_finite(self.wheel_noise) and self.wheel_noise >= 0,
@@ -303,7 +319,7 @@ class TestbedConfig:
     @property
     def substeps(self) -> int:
         """Kinematic integration steps per control period."""
-        return round(self.period / self.physics_dt)
+        return whole_steps(self.period, self.physics_dt, "physics_dt")
 
     def bounds(self, start: Any = None) -> tuple[float, float, float, float]:
         """(x_min, x_max, y_min, y_max), m: the inner faces of the walls.

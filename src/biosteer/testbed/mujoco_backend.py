@@ -22,7 +22,6 @@ built, never at package import.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from collections.abc import Sequence
 from typing import Any
@@ -32,7 +31,7 @@ from numpy.typing import NDArray
 
 from biosteer.robots.model import PIONEER_3DX, RobotModel
 from biosteer.robots.protocol import Command, PoseBatch
-from biosteer.testbed.config import TestbedConfig
+from biosteer.testbed.config import TestbedConfig, whole_steps
 from biosteer.testbed.contacts import Contact
 from biosteer.testbed.kinematic import wheel_setpoints
 from biosteer.testbed.mocap import MotionCapture
@@ -56,22 +55,13 @@ FloatArray = NDArray[np.float64]
 
 
 def steps_per_period(period: float, timestep: float) -> int:
-    """Physics steps in one control period; refuses a timestep that does not divide it.
+    """Physics steps in one control period; refuses a timestep that does not divide it
+    (``config.whole_steps``, the rule the configuration checks on load).
 
     >>> steps_per_period(0.04, 0.002)
     20
     """
-    if not (period > 0 and timestep > 0):
-        raise ValueError(f"period, timestep: must be > 0 s, got {period!r}, {timestep!r}")
-    ratio = period / timestep
-    whole = round(ratio)
-    if whole < 1 or abs(ratio - whole) > 1e-9 * ratio:
-        raise ValueError(
-            f"mujoco.timestep: {timestep} s does not divide the control period {period} s into "
-            f"whole physics steps ({ratio:.6g}); use period / k for a whole k, e.g. "
-            f"{period / max(1, math.ceil(ratio)):.6g} s"
-        )
-    return int(whole)
+    return whole_steps(period, timestep, "mujoco.timestep")
 
 
 def cast_sonars(
