@@ -14,6 +14,7 @@ import signal
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ros2_env import run_node
@@ -138,6 +139,49 @@ def test_rclpy_console_reads_deploys_notices_on_rosout(domain: int, tmp_path: Pa
     estop = [level for level, msg in said if "e-stop" in msg]
     assert estop and set(estop) == {30}, said
     assert "e-stop" in text  # the same line on the operator's terminal
+
+
+SONAR_READER = """
+import json, math, sys, time
+import numpy as np
+from biosteer.runtime import dds
+from biosteer.runtime.lab import load_lab
+from biosteer.runtime.ros2_backend import Ros2Backend
+lab = load_lab(sys.argv[1], ["dds.domain_id=" + sys.argv[2]])
+dds.configure(lab.dds)
+backend = Ros2Backend(lab.robots[:1], lab.dds, n_sonar=4, estop_topic="")  # deploy's reader
+rows = []
+end = time.monotonic() + float(sys.argv[3])
+while time.monotonic() < end:
+    row = backend.read_ranges()[0]
+    rows.append([float(v) if math.isfinite(v) else "inf" for v in row])
+    time.sleep(0.04)
+print(json.dumps({"rows": rows}))
+"""
+
+
+def test_biosteer_reads_the_sonar_of_a_ros2_robot(domain: int, tmp_path: Path) -> None:
+    """A robot driver's sonar ring (an rclpy publisher of this distro's sensor_msgs/Range:
+    Kilted's, with its `variance` field) reaches deploy's ``read_ranges``, each sonar's range
+    where it belongs: otherwise sonar avoidance would be off without a word."""
+    import subprocess
+
+    from test_ros_procs import ROOT, dds_env
+
+    lab = _lab(tmp_path, NAMES)  # K = 3 needs four robots; p1's sonar is read
+    with (tmp_path / "reader.log").open("w") as err:
+        reader = subprocess.Popen([sys.executable, "-c", SONAR_READER, str(lab), str(domain),
+                                   "9"], env=dds_env(domain), stdout=subprocess.PIPE,
+                                  stderr=err, text=True, cwd=ROOT)
+        sent = run_node("rclpy_sonar.py", domain, tmp_path, "p1", "4", "5")
+        out, _ = reader.communicate(timeout=30)
+    assert reader.returncode == 0, (tmp_path / "reader.log").read_text()[-2000:]
+    rows = json.loads(out.strip().splitlines()[-1])["rows"]
+    assert isinstance(sent["sent"], int) and sent["sent"] >= 100, sent
+    want = ["inf", *(float(np.float32(0.25 + 0.1 * k)) for k in (1, 2, 3))]
+    # ~5 s of the driver at 25 Hz polls: most rows show the whole ring, none anything else
+    assert sum(row == want for row in rows) >= 80, (sent, rows[::10])
+    assert all(v == "inf" or v in want for row in rows for v in row), rows[::10]
 
 
 @pytest.fixture(name="client", scope="module")
