@@ -52,8 +52,9 @@ def test_a_plain_value_for_a_table_names_the_key_and_its_fields(override, key):
 def test_the_noise_table_message_shows_a_working_example():
     with pytest.raises(ConfigError) as info:
         load_scenario("tva-flocking", ["noise=3"])
-    assert str(info.value) == ('noise: expected a table of rotational_diffusion, got int 3; '
-                               'e.g. [noise] rotational_diffusion = "0.05 rad^2/s"')
+    assert str(info.value) == ('noise: expected a table of rotational_diffusion, sensor_position, '
+                               'sensor_velocity, got int 3; e.g. [noise] rotational_diffusion = '
+                               '"0.05 rad^2/s"')
 
 
 def test_load_dataclass_refuses_any_non_table_and_keeps_none_as_defaults():
@@ -67,7 +68,8 @@ def test_a_top_level_noise_value_in_a_scenario_file_is_a_clean_cli_error(tmp_pat
     path = tmp_path / "bad.toml"
     path.write_text("noise = 0.05\n" + builtin_text("tva-flocking"))
     assert_one_line_error(["run", str(path), "--out", str(tmp_path / "out")],
-                          "noise: expected a table of rotational_diffusion, got float 0.05")
+                          "noise: expected a table of rotational_diffusion, sensor_position, "
+                          "sensor_velocity, got float 0.05")
 
 
 @pytest.mark.parametrize("override, key", [

@@ -18,14 +18,14 @@ The dissipative term holds the orbit at a noise level when the mean ``final_erro
 seeds is below ``HOLD``; ``holding_threshold`` is the largest level tested where it does
 (levels above it included none that hold).
 
-The runs use the exact engine directly (``biosteer.simulate.simulate``): a scenario table
-cannot name sensor noise, so ``biosteer.runs.run`` has no way to add it.
+Each run is the scenario with ``[noise] sensor_position`` and ``sensor_velocity`` set, run by
+the ``run`` it is given (``biosteer.runs.run``: the same metadata as every other run).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -33,10 +33,8 @@ import xarray as xr
 from numpy.typing import NDArray
 
 from biosteer.laws.mmc import energy_from_lambda, shape_variables
-from biosteer.scenarios.run import build_initial, build_law, build_speed
+from biosteer.scenarios.run import build_initial
 from biosteer.scenarios.spec import Scenario
-from biosteer.simulate.engine import n_steps_for, simulate
-from biosteer.simulate.noise import with_sensor_noise
 
 FloatArray = NDArray[np.float64]
 
@@ -65,28 +63,28 @@ def energy_metrics(ds: xr.Dataset, mu: float, e_ref: float | None = None) -> dic
             "final_error": float(abs(rel[-tail:].mean() - 1.0))}
 
 
-def run_with_sensor_noise(sc: Scenario, epsilon: float, seed: int) -> xr.Dataset:
-    """``sc`` (an MMC scenario) on the exact engine with sensor noise of relative level
-    ``epsilon``; the result's attributes carry ``law_mu``, ``law_e_d`` (resolved), ``epsilon``,
-    ``sigma_position`` (m) and ``sigma_velocity`` (m/s)."""
-    mu = float(sc.law_params.mu)
+def run_with_sensor_noise(sc: Scenario, epsilon: float, seed: int,
+                          run: Callable[..., xr.Dataset]) -> xr.Dataset:
+    """``sc`` (an MMC scenario) with seed ``seed`` and sensor noise of relative level
+    ``epsilon`` (``[noise] sensor_position`` and ``sensor_velocity``), run by ``run``
+    (``biosteer.runs.run``); the result's attributes also carry ``law_e_d`` (resolved),
+    ``epsilon``, ``sigma_position`` (m) and ``sigma_velocity`` (m/s)."""
     initial = build_initial(sc)
-    nu = float(np.mean(initial.speed))
-    sigma_p, sigma_v = epsilon / mu, epsilon * nu
-    law = with_sensor_noise(build_law(sc, initial), sigma_p, sigma_v, sc.dt, seed)
+    sigma_p = epsilon / float(sc.law_params.mu)
+    sigma_v = epsilon * float(np.mean(initial.speed))
+    noisy = replace(sc, seed=int(seed), noise=replace(sc.noise, sensor_position=sigma_p,
+                                                      sensor_velocity=sigma_v))
     resolve = sc.law_spec.resolve
     params = resolve(sc.law_params, initial) if resolve is not None else sc.law_params
-    attrs = {"law": sc.law, "law_mu": mu, "law_k_d": float(sc.law_params.k_d),
-             "law_e_d": float(params.e_d), "epsilon": epsilon, "sigma_position": sigma_p,
-             "sigma_velocity": sigma_v, "seed": seed, "scenario_name": sc.name}
-    return simulate(law, initial, dt=sc.dt, steps=n_steps_for(sc.duration, sc.dt),
-                    speed=build_speed(sc), record_every=sc.record_every, attrs=attrs)
+    return run(noisy, attrs={"law_e_d": float(params.e_d), "epsilon": epsilon,
+                             "sigma_position": sigma_p, "sigma_velocity": sigma_v})
 
 
 def sensor_noise_study(scenarios: Sequence[Scenario], levels: Sequence[float],
-                       seeds: Sequence[int]) -> xr.Dataset:
+                       seeds: Sequence[int], run: Callable[..., xr.Dataset]) -> xr.Dataset:
     """E's drift rate, spread and final error against the noise level, for each MMC scenario
-    (e.g. ``mmc-pure`` and ``mmc-dissipative``) and seed.
+    (e.g. ``mmc-pure`` and ``mmc-dissipative``) and seed, each run by ``run``
+    (``biosteer.runs.run``).
 
     Returns a Dataset over ``(scenario, epsilon, seed)`` with ``drift_rate`` (1/s),
     ``spread``, ``final_error`` and, per scenario, ``holds`` (epsilon,) and the attribute
@@ -97,7 +95,7 @@ def sensor_noise_study(scenarios: Sequence[Scenario], levels: Sequence[float],
     for a, sc in enumerate(scenarios):
         for b, eps in enumerate(levels):
             for c, seed in enumerate(seeds):
-                ds = run_with_sensor_noise(replace(sc, seed=int(seed)), float(eps), int(seed))
+                ds = run_with_sensor_noise(sc, float(eps), int(seed), run)
                 m = energy_metrics(ds, ds.attrs["law_mu"], ds.attrs["law_e_d"])
                 for k in names:
                     data[k][a, b, c] = m[k]

@@ -180,6 +180,7 @@ def mmc_noise_cmd(levels: str, seeds: int, overrides: tuple[str, ...], out: Path
 
     from biosteer.analysis.mmc_noise import sensor_noise_study
     from biosteer.io.netcdf import save_result
+    from biosteer.runs import run
     from biosteer.scenarios.spec import load_scenario
     from biosteer.viz.mmc_noise import save_sensor_noise_figure
 
@@ -193,7 +194,7 @@ def mmc_noise_cmd(levels: str, seeds: int, overrides: tuple[str, ...], out: Path
     with user_errors():
         scenarios = [load_scenario(name, overrides) for name in ("mmc-pure", "mmc-dissipative")]
         console.print(f"MMC sensor noise: {len(eps)} levels x 2 laws x {seeds} seeds ...")
-        study = sensor_noise_study(scenarios, eps, range(seeds))
+        study = sensor_noise_study(scenarios, eps, range(seeds), run)
     out.mkdir(parents=True, exist_ok=True)
     save_result(study, out / "mmc_noise.nc")
     table = Table(title="final |E / E_ref - 1| and drift rate (1/s), mean over seeds")

@@ -92,6 +92,10 @@ def check_large(sc: Scenario) -> None:
     if not isinstance(sc.law_params, LARGE_LAWS):
         raise ConfigError(f"law.name: the large engine runs the TVA law only (or ism, the "
                           f"inertial spin model), got {sc.law!r}; use engine exact")
+    if sc.noise.sensed:
+        key = "sensor_position" if sc.noise.sensor_position > 0 else "sensor_velocity"
+        raise ConfigError(f"noise.{key}: the large engine has no sensor noise; use engine "
+                          "exact")
 
 
 OPTION_NAMES = {"engine": "engine", "backend": "backend", "store": "store",

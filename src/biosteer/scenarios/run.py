@@ -23,7 +23,7 @@ from biosteer.laws.registry import LawSpec
 from biosteer.scenarios.initial import orient, place
 from biosteer.scenarios.spec import Scenario
 from biosteer.simulate.engine import ProgressFn, n_steps_for, simulate
-from biosteer.simulate.noise import with_turning_noise
+from biosteer.simulate.noise import with_sensor_noise, with_turning_noise
 from biosteer.simulate.record import Recorder
 from biosteer.simulate.speed import ConstantSpeed, SinusoidSpeed, SpeedFn, TableSpeed
 
@@ -103,11 +103,15 @@ def make_law(spec: LawSpec, params: Any, initial: AgentState | None = None) -> A
 
 def build_law(sc: Scenario, initial: AgentState | None = None) -> AnyLaw:
     """The law of ``sc`` (resolved against ``initial``, default its own initial state), with
-    its ``[[informed]]`` agents (chosen at ``initial``) and its ``[noise]``, if any."""
+    its ``[[informed]]`` agents (chosen at ``initial``) and its ``[noise]``, if any: the
+    sensor noise wraps the law itself, the informed agents' steering that, the turning
+    noise everything."""
     start = initial if initial is not None else build_initial(sc)
-    law = with_informed(make_law(sc.law_spec, sc.law_params, start), sc.informed, start,
-                        sc.seed)
-    return with_turning_noise(law, sc.noise.rotational_diffusion, sc.dt, sc.seed)
+    noise = sc.noise
+    law = with_sensor_noise(make_law(sc.law_spec, sc.law_params, start), noise.sensor_position,
+                            noise.sensor_velocity, sc.dt, sc.seed)
+    law = with_informed(law, sc.informed, start, sc.seed)
+    return with_turning_noise(law, noise.rotational_diffusion, sc.dt, sc.seed)
 
 
 def law_attrs(params: Any) -> dict[str, Any]:

@@ -22,8 +22,8 @@ initial placement) and the time grid. Example::
     placement = "box"
     size = "1.5 m"
 
-    [noise]                       # optional: turning-rate noise, see biosteer.simulate.noise
-    rotational_diffusion = "0.01 rad^2/s"
+    [noise]                       # optional: turning-rate and sensor noise, see
+    rotational_diffusion = "0.01 rad^2/s"   # biosteer.simulate.noise
 
     [[informed]]                  # optional, any law: covert leaders or turn initiators,
     count = 2                     # see biosteer.laws.informed
@@ -126,18 +126,35 @@ class InitialSpec:
 
 @dataclass(frozen=True)
 class NoiseSpec:
-    """``[noise]``: white noise on every agent's turning rate, independent per agent, step and
-    component and held over each step (``biosteer.simulate.noise``), of rotational diffusion
-    ``rotational_diffusion`` = D_r (rad^2/s: a free planar agent's heading spreads with
-    variance 2 D_r t). 0, the default, is the noise-free law."""
+    """``[noise]`` (``biosteer.simulate.noise``; every sample keyed on the seed and the step):
+
+    - ``rotational_diffusion`` = D_r, rad^2/s: white noise on every agent's turning rate,
+      independent per agent, step and component and held over each step (a free planar
+      agent's heading spreads with variance 2 D_r t);
+    - ``sensor_position`` (m) and ``sensor_velocity`` (m/s): the law computes from positions
+      and velocities measured with white Gaussian errors of these standard deviations per
+      axis (``with_sensor_noise``; the exact engine and the simulated test-bed, not the large
+      engine).
+
+    0, the default of each, is the noise-free law."""
 
     rotational_diffusion: float = field(default=0.0, metadata={"unit": ROTATIONAL_DIFFUSION,
                                                                "example": "0.05 rad^2/s"})
+    sensor_position: float = field(default=0.0, metadata={"unit": LENGTH, "example": "5 mm"})
+    sensor_velocity: float = field(default=0.0, metadata={"unit": SPEED, "example": "1 mm/s"})
 
     def __post_init__(self) -> None:
         if not self.rotational_diffusion >= 0:
             raise ValueError(f"rotational_diffusion: must be >= 0 rad^2/s, got "
                              f"{self.rotational_diffusion!r}")
+        for key, unit in (("sensor_position", "m"), ("sensor_velocity", "m/s")):
+            if not getattr(self, key) >= 0:
+                raise ValueError(f"{key}: must be >= 0 {unit}, got {getattr(self, key)!r}")
+
+    @property
+    def sensed(self) -> bool:
+        """True when the law reads noisy measurements."""
+        return self.sensor_position > 0 or self.sensor_velocity > 0
 
 
 @runtime_checkable
