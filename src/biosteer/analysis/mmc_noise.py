@@ -69,11 +69,12 @@ def run_with_sensor_noise(sc: Scenario, epsilon: float, seed: int,
     ``epsilon`` (``[noise] sensor_position`` and ``sensor_velocity``), run by ``run``
     (``biosteer.runs.run``); the result's attributes also carry ``law_e_d`` (resolved),
     ``epsilon``, ``sigma_position`` (m) and ``sigma_velocity`` (m/s)."""
-    initial = build_initial(sc)
+    seeded = replace(sc, seed=int(seed))
+    initial = build_initial(seeded)  # the run's own: its speed scales sigma_velocity
     sigma_p = epsilon / float(sc.law_params.mu)
     sigma_v = epsilon * float(np.mean(initial.speed))
-    noisy = replace(sc, seed=int(seed), noise=replace(sc.noise, sensor_position=sigma_p,
-                                                      sensor_velocity=sigma_v))
+    noisy = replace(seeded, noise=replace(sc.noise, sensor_position=sigma_p,
+                                          sensor_velocity=sigma_v))
     resolve = sc.law_spec.resolve
     params = resolve(sc.law_params, initial) if resolve is not None else sc.law_params
     return run(noisy, attrs={"law_e_d": float(params.e_d), "epsilon": epsilon,

@@ -191,10 +191,11 @@ def tva_diagnostics(used: Any, fallback: Any, defined: Any, theta: Any, flock: f
     the communication ``group`` (n,) labels when given (0, 1, ...)."""
     values = {"neighbours": used, "fallback": fallback, "heading_defined": defined,
               "contrast": theta, "flock_contrast": flock}
+    diagnostics = declared_diagnostics(TVA_DIAGNOSTICS, values)
     if group is not None:
-        values.update(group=group, n_groups=int(group.max()) + 1)
-    values["k_used"] = k
-    return declared_diagnostics(TVA_DIAGNOSTICS, values)
+        diagnostics.update(group_diagnostics(group, int(group.max()) + 1))
+    diagnostics.update(declared_diagnostics(TVA_DIAGNOSTICS, {"k_used": k}))
+    return diagnostics
 
 
 def group_diagnostics(group: Any, count: int) -> dict[str, Diagnostic]:

@@ -65,21 +65,18 @@ def offered_qos_profiles(qos: TopicQos) -> str:
     >>> print(offered_qos_profiles(SENSOR_DATA).splitlines()[:4])
     ['- history: 1', '  depth: 10', '  reliability: 2', '  durability: 2']
     """
-    sec, nsec = _INFINITE
-    lines = [
+    def duration(policy: str, seconds: float | None) -> list[str]:
+        sec, nsec = _INFINITE if seconds is None else divmod(round(seconds * 1e9), 10**9)
+        return [f"  {policy}:", f"    sec: {sec}", f"    nsec: {nsec}"]
+
+    return "\n".join([
         f"- history: {_KEEP_LAST}",
         f"  depth: {qos.depth}",
         f"  reliability: {_RELIABLE if qos.reliable else _BEST_EFFORT}",
         f"  durability: {_TRANSIENT_LOCAL if qos.transient_local else _VOLATILE}",
-    ]
-    lines += ["  deadline:", f"    sec: {sec}", f"    nsec: {nsec}"]
-    if qos.lifespan is None:
-        lines += ["  lifespan:", f"    sec: {sec}", f"    nsec: {nsec}"]
-    else:
-        whole = int(qos.lifespan)
-        part = round((qos.lifespan - whole) * 1e9)
-        lines += ["  lifespan:", f"    sec: {whole}", f"    nsec: {part}"]
-    lines.append(f"  liveliness: {_AUTOMATIC}")
-    lines += ["  liveliness_lease_duration:", f"    sec: {sec}", f"    nsec: {nsec}"]
-    lines.append("  avoid_ros_namespace_conventions: false")
-    return "\n".join(lines)
+        *duration("deadline", None),
+        *duration("lifespan", qos.lifespan),
+        f"  liveliness: {_AUTOMATIC}",
+        *duration("liveliness_lease_duration", None),
+        "  avoid_ros_namespace_conventions: false",
+    ])
