@@ -7,7 +7,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from biosteer.neighbours.grid import adaptive_grid, estimate_cell, grid_for, grid_knn
+from biosteer.neighbours.grid import (
+    adaptive_grid,
+    bounding_box,
+    estimate_cell,
+    grid_for,
+    grid_knn,
+)
 from biosteer.neighbours.knn import knn
 
 
@@ -215,3 +221,21 @@ def test_previous_is_validated() -> None:
         grid_knn(pos, 3, np.zeros((10, 2), dtype=np.int64))
     with pytest.raises(ValueError, match="previous: indices must lie in"):
         grid_knn(pos, 3, np.full((10, 3), 10))
+
+
+@pytest.mark.parametrize("shape", [(1, 2), (3, 3), (1000, 2), (200_003, 3), (17, 1)])
+def test_bounding_box_is_numpys(shape: tuple[int, int]) -> None:
+    """The parallel bounding box is exactly ``min(axis=0)``, ``max(axis=0)`` (chunks of
+    every size, a NaN on one axis included), and no agents are refused."""
+    rng = np.random.default_rng(shape[0])
+    position = rng.normal(size=shape) * 1e3 - 7.0
+    for values in (position, position[::-1]):
+        low, high = bounding_box(values)
+        np.testing.assert_array_equal(low, values.min(axis=0))
+        np.testing.assert_array_equal(high, values.max(axis=0))
+    position[shape[0] // 2, 0] = np.nan
+    low, high = bounding_box(position)
+    np.testing.assert_array_equal(low, position.min(axis=0))
+    np.testing.assert_array_equal(high, position.max(axis=0))
+    with pytest.raises(ValueError, match="position: the bounding box of no agents"):
+        bounding_box(np.empty((0, 2)))

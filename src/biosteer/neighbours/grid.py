@@ -78,14 +78,29 @@ def _unit_ball(d: int) -> float:
     return math.pi ** (d / 2) / math.gamma(d / 2 + 1)
 
 
+def bounding_box(position: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(d,) and (d,) float: the smallest and largest coordinates of ``position`` (n >= 1,
+    d) on each axis, exactly ``min(axis=0)`` and ``max(axis=0)``, in one parallel pass (see
+    ``biosteer.neighbours.extent_kernels``)."""
+    from biosteer.neighbours import extent_kernels as ek
+    from biosteer.neighbours import grid_kernels as gk
+
+    if position.shape[0] == 0:
+        raise ValueError("position: the bounding box of no agents")
+    box = ek.bounding_box(np.ascontiguousarray(position, dtype=np.float64),
+                          gk.n_chunks(position.shape[0]))
+    return box[0], box[1]
+
+
 def grid_for(position: FloatArray, cell: float, max_cells: int) -> GridSpec:
     """The grid of side ``cell`` (m) over the bounding box of ``position`` (n, d), with the
     side enlarged until it has at most ``max_cells`` cells."""
     d = position.shape[1]
     lo = np.zeros(3)
     ext = np.zeros(3)
-    lo[:d] = position.min(axis=0)
-    ext[:d] = position.max(axis=0) - lo[:d]
+    low, high = bounding_box(position)
+    lo[:d] = low
+    ext[:d] = high - lo[:d]
     h = cell if cell > 0 and math.isfinite(cell) else max(float(ext.max()), 1.0)
     h = max(h, float(ext.max()) * 1e-9, 1e-300)
     while True:
@@ -106,7 +121,8 @@ def estimate_cell(position: FloatArray, k: int, cell_scale: float) -> float:
     """Cell side (m) for a uniform flock: ``cell_scale`` times the mean K-th distance of a
     uniform flock filling the bounding box (degenerate axes left out)."""
     n = position.shape[0]
-    ext = position.max(axis=0) - position.min(axis=0)
+    low, high = bounding_box(position)
+    ext = high - low
     tol = 1e-12 * float(ext.max()) if ext.size else 0.0
     live = ext[ext > tol]
     if live.size == 0:

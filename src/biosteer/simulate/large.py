@@ -71,6 +71,7 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     import time
 
     from biosteer.geometry.frames import random_frames
+    from biosteer.neighbours import extent_kernels as ek
     from biosteer.neighbours import groups_kernels as gr
     from biosteer.neighbours.numba_cache import cached
     from biosteer.simulate import large_frame_kernels as fk
@@ -80,7 +81,7 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
 
     kernels = [lk.tva_controls, lk.build_lists, lk.exact_step_inplace, lk.scatter_snapshot,
                lay.permute_columns, lay.permute_rows, ll.renumber, ll.spill_lists, lay.centred,
-               fk.to_frames]
+               fk.to_frames, ek.bounding_box]
     kernels += [fk.to_quaternions] if dim == 3 else []
     kernels += [gr.label_groups] if groups else []
     if noise:

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from biosteer.geometry.state import AgentState
 from biosteer.laws.base import Controls, Diagnostic
 from biosteer.laws.tva import TVAParams, group_diagnostics, tva_diagnostics
-from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid
+from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid, bounding_box
 from biosteer.neighbours.knn import check_k, knn
 from biosteer.neighbours.numba_cache import kernel_threads
 from biosteer.simulate.large_lists import CandidateLists
@@ -262,11 +262,11 @@ class LargeTVA:
                 break
             same = False
         self.ref = np.empty((0, self.dim), dtype=np.float32)
-        self._ref_scale = max(float(self.position.max()), -float(self.position.min()))
+        low, high = bounding_box(self.position)
+        self._ref_scale = max(float(high.max()), -float(low.min()))
         # kept relative to the flock's centre, in float32: a coordinate is held to half an
         # ulp, 2^-24 of its size, so |ref + centre - position| <= _ref_error, and every
         # displacement measured from ref is widened by it
-        low, high = self.position.min(axis=0), self.position.max(axis=0)
         self._centre = np.zeros(3)
         self._centre[:self.dim] = 0.5 * (low + high)
         self.ref = np.empty((n, self.dim), dtype=REF_DTYPE)
