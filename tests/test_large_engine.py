@@ -496,3 +496,34 @@ def test_prepare_kernels_says_when_it_compiles(monkeypatch: pytest.MonkeyPatch) 
     took = prepare_kernels(3, noise=True, notify=lines.append)
     assert lines[0].startswith("compiling the large engine's kernels")
     assert lines[1] == f"compiled in {took:.0f} s"
+
+
+def test_half_angle_series_agree_with_the_sine_to_an_ulp() -> None:
+    """The step's sine, cosine and sinc of the half turning angle are within one ulp of
+    the extended-precision values, on both sides of the series' limit and down to
+    subnormal angles (a series one term short is ~250 ulps off at the limit)."""
+    import numba as nb
+
+    from biosteer.simulate.large_frame_kernels import SERIES_LIMIT, half_angle
+
+    if np.finfo(np.longdouble).nmant < 60:
+        pytest.skip("no extended precision to compare with on this platform")
+
+    @nb.njit
+    def evaluate(x: np.ndarray) -> np.ndarray:
+        out = np.empty((x.size, 3))
+        for i in range(x.size):
+            out[i, 0], out[i, 1], out[i, 2] = half_angle(x[i])
+        return out
+
+    tiny = np.geomspace(5e-324, SERIES_LIMIT, 4000)
+    x = np.concatenate([np.linspace(-SERIES_LIMIT, SERIES_LIMIT, 40001), tiny, -tiny,
+                        [0.0, np.nextafter(SERIES_LIMIT, 1.0), 0.25, -1.5]])
+    got = evaluate(x)
+    wide = x.astype(np.longdouble)
+    safe = np.where(wide != 0, wide, 1)
+    exact = [np.sin(wide), np.cos(wide), np.where(wide != 0, np.sin(wide) / safe, 1)]
+    for c, name in enumerate(("sin", "cos", "sinc")):
+        ulp = np.spacing(np.abs(exact[c].astype(np.float64)))
+        err = np.abs(got[:, c].astype(np.longdouble) - exact[c]) / ulp
+        assert float(err.max()) <= 1.5, name  # the library's sinc, sin / x: up to 1.47

@@ -28,6 +28,30 @@ import numba as nb  # noqa: E402  (the cache folder must be set before numba is 
 FRAME_TOLERANCE = 1e-9
 
 
+#: |half turning angle| (rad) up to which ``half_angle`` sums Taylor series: their first
+#: omitted terms, ``x^10 / 11!`` (sinc) and ``x^10 / 10!`` (cos), are below 3e-17 there,
+#: a quarter of an ulp of 1 (a step of the TVA law turns by at most mu dt, 0.04 rad at the
+#: paper's mu = 1/s and 25 Hz; turning noise past the limit takes the library's sine)
+SERIES_LIMIT = 0.1
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def half_angle(ha):
+    """``sin(ha)``, ``cos(ha)`` and ``sin(ha) / ha`` (1 at 0) of a half turning angle,
+    to round-off: below ``SERIES_LIMIT`` from their Taylor polynomials (a step of 10^6
+    agents spent 2-4 of its 8-11 ns per agent in the library's sine and cosine), else
+    from the library."""
+    if abs(ha) <= SERIES_LIMIT:
+        h2 = ha * ha
+        sinc = 1.0 - h2 * (1.0 / 6.0) * (1.0 - h2 * (1.0 / 20.0) * (
+            1.0 - h2 * (1.0 / 42.0) * (1.0 - h2 * (1.0 / 72.0))))
+        ch = 1.0 - h2 * 0.5 * (1.0 - h2 * (1.0 / 12.0) * (
+            1.0 - h2 * (1.0 / 30.0) * (1.0 - h2 * (1.0 / 56.0))))
+        return ha * sinc, ch, sinc
+    sh = math.sin(ha)
+    return sh, math.cos(ha), sh / ha
+
+
 @nb.njit(cache=True, inline="always")
 def tangent(quat, j):
     """Row x (the tangent) of slot ``j``'s frame."""

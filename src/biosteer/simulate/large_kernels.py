@@ -16,7 +16,13 @@ import numpy as np
 from biosteer.neighbours.ball_kernels import knn_ball_rows
 from biosteer.neighbours.grid_kernels import before, dist2, knn_range
 from biosteer.neighbours.numba_cache import configure_cache
-from biosteer.simulate.large_frame_kernels import normals, tangent, turn, write_frame
+from biosteer.simulate.large_frame_kernels import (
+    half_angle,
+    normals,
+    tangent,
+    turn,
+    write_frame,
+)
 from biosteer.simulate.large_list_kernels import decode, encode, spill_row
 
 configure_cache()
@@ -389,8 +395,9 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift
     """``biosteer.geometry.exact_step`` for every slot, updating ``position`` and ``frame`` in
     place (``frame`` as ``tva_controls`` takes it: the tangent in 2D, the normal being
     (-x1, x0); the quaternion in 3D, turned by the body rotation's; ``speed`` (1,): one speed
-    for all). ``cos a``, ``sinc a`` and ``(1 - cos a) / a^2`` come from the half angle (one
-    sine, one cosine), equal to ``exact_step``'s values to round-off.
+    for all). ``cos a``, ``sinc a`` and ``(1 - cos a) / a^2`` come from the half angle's sine
+    and cosine (``large_frame_kernels.half_angle``), equal to ``exact_step``'s values to
+    round-off.
 
     Returns ``max_j |position_j - centre - ref_j - shift|`` after the step (m; 0 when ``ref``
     is empty): how far the agents strayed from the reference positions moved by ``shift``
@@ -413,12 +420,9 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift
             u = curvature[i, 0]
             v = curvature[i, 1] if d == 3 else 0.0
             a = math.sqrt(u * u + v * v) * length if d == 3 else u * length
-            # one sine and one cosine of the half angle give cos a, sinc a and f(a)
-            ha = 0.5 * a
-            sh = math.sin(ha)
-            ch = math.cos(ha)
-            # ha, not a: half the smallest subnormal angle is 0, and 0 / 0 would be NaN
-            half = sh / ha if ha != 0.0 else 1.0
+            # the sine and cosine of the half angle give cos a, sinc a and f(a) (half
+            # the smallest subnormal angle is 0: its sinc is 1, not 0 / 0)
+            sh, ch, half = half_angle(0.5 * a)
             ls = length * half * ch
             lf = length * length * 0.5 * half * half
             if d == 2:
