@@ -439,13 +439,13 @@ _NOTHING_LEFT_TO_COMPILE = """
 import numpy as np
 from biosteer.geometry import AgentState, random_frames
 from biosteer.laws.tva import TVAParams
-from biosteer.neighbours import groups_kernels, grid_kernels, ball_kernels
+from biosteer.neighbours import groups_kernels, grid_kernels, ball_kernels, extent_kernels
 from biosteer.simulate import large_frame_kernels, large_kernels, large_layout_kernels
 from biosteer.simulate import large_list_kernels, large_noise
 from biosteer.simulate.large import LargeTVA, prepare_kernels
 
-modules = [groups_kernels, grid_kernels, ball_kernels, large_frame_kernels, large_kernels,
-           large_layout_kernels, large_list_kernels, large_noise]
+modules = [groups_kernels, grid_kernels, ball_kernels, extent_kernels, large_frame_kernels,
+           large_kernels, large_layout_kernels, large_list_kernels, large_noise]
 def versions():
     return {m.__name__ + "." + name: len(f.signatures) for m in modules
             for name, f in vars(m).items() if hasattr(f, "signatures")}

@@ -77,3 +77,32 @@ def test_candidate_lists_validate() -> None:
         CandidateLists(span=0)
     with pytest.raises(ValueError, match=r"share: must be in 0\.\.1, got 2"):
         CandidateLists(share=2)
+
+
+@pytest.mark.parametrize("spread", [0.0, 3.0, 300.0, 1e9])
+@pytest.mark.parametrize("dtype", [np.int16, np.int32])
+def test_resort_moves_wide_rows_as_fancy_indexing_does(spread: float, dtype: Any) -> None:
+    """Lists re-sorted by an order that moves rows a few slots (the parallel pass, with 1-5
+    chunks, rows crossing chunk ends both ways) or anywhere (the cycle walk): each row is
+    the old row ``order[s]``, as ``lists[order]``."""
+    from biosteer.simulate import large_layout_kernels as lay
+
+    rng = np.random.default_rng(int(spread) % 97)
+    # a shuffle of more rows than the parallel pass takes: the cycle walk
+    n, w = (70_001 if spread > 1e6 else 5003), 18
+    order = np.argsort(np.arange(n) + rng.normal(size=n) * spread, kind="stable")
+    order = order.astype(np.int32)
+    lists = rng.integers(-30000, 30000, (n, w)).astype(dtype)
+    reach = int(lay.reach_of(order))
+    assert reach == int(np.abs(order - np.arange(n)).max())
+    assert (reach > lay.NEAR_REACH) == (spread > 1e6)
+    if reach <= lay.NEAR_REACH:
+        for chunks in range(1, 6):
+            rows = lists.copy()
+            window = 1 << max(reach.bit_length(), 1)
+            lay.permute_rows_near(rows, order, reach, np.empty((chunks, 2 * reach, w), dtype),
+                                  np.empty((chunks, window, w), dtype))
+            np.testing.assert_array_equal(rows, lists[order])
+    rows = lists.copy()
+    lay.resort([rows], order, [])
+    np.testing.assert_array_equal(rows, lists[order])

@@ -80,7 +80,8 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     from biosteer.simulate import large_list_kernels as ll
 
     kernels = [lk.tva_controls, lk.build_lists, lk.exact_step_inplace, lk.scatter_snapshot,
-               lay.permute_columns, lay.permute_rows, ll.renumber, ll.spill_lists, lay.centred,
+               lay.permute_columns, lay.permute_rows, lay.permute_rows_near, lay.reach_of,
+               ll.renumber, ll.spill_lists, lay.centred,
                fk.to_frames, ek.bounding_box]
     kernels += [fk.to_quaternions] if dim == 3 else []
     kernels += [gr.label_groups] if groups else []
@@ -111,9 +112,17 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     engine.store.span, engine.store.share = 1, 1.0
     engine._rebuild(3)
     engine.compute_controls()
-    # lists of 16 int16 or fewer (K <= 6 in 2D) are re-sorted a column at a time
-    small = np.zeros((2, 2), dtype=np.int16)
-    lay.permute_columns(small, np.arange(2, dtype=engine.ids.dtype), small[:, 0].copy())
+    # lists of 16 int16 or fewer (K <= 6 in 2D) are re-sorted a column at a time; wider
+    # ones by the cycle walk when a re-sort moves rows far, and held as slots (int32) when
+    # they spill much
+    order = np.arange(2, dtype=engine.ids.dtype)
+    for dtype in (np.int16, np.int32):
+        small = np.zeros((2, 2), dtype=dtype)
+        if dtype == np.int16:
+            lay.permute_columns(small, order, small[:, 0].copy())
+        lay.permute_rows(small, order, np.empty(2, dtype=np.bool_))
+        lay.permute_rows_near(small, order, 0, np.empty((1, 0, 2), dtype),
+                              np.empty((1, 2, 2), dtype))
     if ism:
         spins = LargeISM(flock, ISMParams(k=3, temperature=0.1 if noise else 0.0), 0.04)
         spins.compute_controls()
