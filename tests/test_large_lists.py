@@ -103,6 +103,7 @@ def test_resort_moves_wide_rows_as_fancy_indexing_does(spread: float, dtype: Any
             lay.permute_rows_near(rows, order, reach, np.empty((chunks, 2 * reach, w), dtype),
                                   np.empty((chunks, window, w), dtype))
             np.testing.assert_array_equal(rows, lists[order])
-    rows = lists.copy()
-    lay.resort([rows], order, [])
-    np.testing.assert_array_equal(rows, lists[order])
+    for spares in ([], [np.empty((n, 3), dtype=np.float32)]):  # scratch lent, or not
+        rows = lists.copy()
+        lay.resort([rows], order, spares)
+        np.testing.assert_array_equal(rows, lists[order])

@@ -160,31 +160,34 @@ def resort(tables: Any, order: Any, spares: Any, renumber: Any = None) -> None:
     the cycle walk (the first sort, from agent order)."""
     n = order.shape[0]
 
-    def scratch(dtype: Any) -> Any:
-        size = n * np.dtype(dtype).itemsize
+    def scratch(dtype: Any, count: int = n) -> Any:
+        size = count * np.dtype(dtype).itemsize
         for spare in spares:
             if spare.shape[0] == n and spare.nbytes >= size:
                 return spare.reshape(-1).view(np.uint8)[:size].view(dtype)
-        return np.empty(n, dtype=dtype)
+        return np.empty(count, dtype=dtype)
 
     reach = None
     for rows in tables:
         if rows.shape[0] != n:
             continue
         # narrow rows: a column at a time, in parallel (one column of scratch); wide rows
-        # (the lists): the cycle walk, which reads each row once
-        if rows.shape[1] * rows.itemsize <= 32:
+        # (the lists): one pass, or the cycle walk, which reads each row once
+        w = rows.shape[1]
+        if w * rows.itemsize <= 32:
             permute_columns(rows, order, scratch(rows.dtype))
             continue
         if reach is None:
             reach = int(reach_of(order))
         if reach <= NEAR_REACH:
-            # a few rows either side of each thread's range, and a window behind it
+            # a few rows either side of each thread's range, and a window behind it, in a
+            # spare's memory (3D clusters: ~8 MB for 10^6 agents)
             chunks = max(min(nb.get_num_threads(), n), 1)
             window = 1 << max(int(reach).bit_length(), 1)
-            permute_rows_near(rows, order, reach,
-                              np.empty((chunks, 2 * reach, rows.shape[1]), rows.dtype),
-                              np.empty((chunks, window, rows.shape[1]), rows.dtype))
+            flat = scratch(rows.dtype, chunks * (2 * reach + window) * w)
+            cut = chunks * 2 * reach * w
+            permute_rows_near(rows, order, reach, flat[:cut].reshape(chunks, 2 * reach, w),
+                              flat[cut:].reshape(chunks, window, w))
         else:
             permute_rows(rows, order, scratch(np.bool_))
     if renumber is not None:
