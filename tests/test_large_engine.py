@@ -122,10 +122,7 @@ def test_subnormal_turn_is_a_straight_step() -> None:
         # as the engine keeps it: the tangent in 2D, the quaternion in 3D
         frame = np.eye(d)[None, :1].copy() if d == 2 else fk.quaternions(np.eye(3)[None])
         curvature = np.full((1, d - 1), 5e-324)
-        far = lk.exact_step_inplace(position, frame, np.ones(1), curvature, 1.0,
-                                    np.zeros((0, d), dtype=np.float32), np.zeros(3),
-                                    np.zeros(3), 1)
-        assert np.isfinite(far)
+        lk.exact_step_inplace(position, frame, np.ones(1), curvature, 1.0, 1)
         np.testing.assert_allclose(position[0], np.eye(d)[0], atol=1e-15)
         np.testing.assert_allclose(fk.whole_frames(frame, d)[0], np.eye(d), atol=1e-15)
 

@@ -144,6 +144,7 @@ class LargeTVA:
         self._centre = np.zeros(3)
         self.shift = np.zeros(3)
         self.dmax = 0.0
+        self._strayed = (-1, 0.0)
         self._ref_scale = 0.0
         self._grid: Grid | None = None
         self._kd_tree = False
@@ -351,17 +352,16 @@ class LargeTVA:
             normals = self._slot_normals
             lay.gather_rows(self._normals.draw(round(self.time / self.dt)), self.ids, normals)
         spec = grid.spec
-        sums = lk.tva_controls(
+        chunks = lk.tva_controls(
             self.position, self.frame, self._speed, self.ids, self.store.lists,
             self.store.spill, self.store.spilled, self.store.rel, self.tier, self.bound,
-            self.ref, self._centre,
-            self.shift, self.dmax, slop, self.expire, self._travel, k, float(self.params.mu),
-            float(self.params.fallback_tol), grid.cell_start, grid.cell_items, grid.cell_key,
-            grid.table, spec.origin,
-            spec.dims, spec.inv_h, spec.margin, self.curvature, keep, rows, chosen, theta,
-            fallback,
-            defined, extra, normals, self._sigma, gk.n_chunks(n),
-        ).sum(axis=0)
+            self.ref, self._centre, self.shift, self.dmax, slop, self.expire, self._travel,
+            k, float(self.params.mu), float(self.params.fallback_tol), grid.cell_start,
+            grid.cell_items, grid.cell_key, grid.table, spec.origin, spec.dims, spec.inv_h,
+            spec.margin, self.curvature, keep, rows, chosen, theta, fallback, defined, extra,
+            normals, self._sigma, gk.n_chunks(n))
+        sums = chunks.sum(axis=0)  # and the farthest stray from ref, measured on this state
+        self._strayed = (self.steps_done, float(chunks[:, 9].max()))
         # rescues are the visible part of lists running out: rebuild at n/256 in one step or
         # n/8 since the last rebuild (measured against n/32, n/2 and n/1024, n/32 on 10^6
         # agents, 2D/3D, uniform/clusters, 200 steps: see the commit that set them)
@@ -392,17 +392,20 @@ class LargeTVA:
 
         # any common shift keeps the bound valid; the mean drift keeps delta_max small
         shift = self.shift + self._drift * self.dt
-        ref = self.ref if not self._kd_tree else self.ref[:0]
         # no agent moves farther than its arc, speed * dt; the position's rounding is added
         if self._speed_fn is not None or self._vmax is None:
             self._vmax = float(self._speed.max())
-        self._travel += (self._vmax * self.dt * (1.0 + 1e-12)
-                         + 1e-15 * (1.0 + self._ref_scale + float(np.abs(shift).max())
-                                    + self.dmax))
-        self.dmax = float(lk.exact_step_inplace(self.position, self.frame, self._speed,
-                                                self.curvature, self.dt, ref, self._centre,
-                                                shift,
-                                                gk.n_chunks(self.n)))
+        move = (self._vmax * self.dt * (1.0 + 1e-12)
+                + 1e-15 * (1.0 + self._ref_scale + float(np.abs(shift).max()) + self.dmax))
+        self._travel += move
+        # the farthest stray after the step: the one measured on this state (else the last
+        # bound), plus the step's move and the shift's
+        at, strayed = self._strayed
+        far = (strayed if at == self.steps_done else self.dmax) + move
+        far += float(np.linalg.norm(shift - self.shift)) * (1.0 + 1e-12)
+        self.dmax = far if not self._kd_tree and self.ref.shape[0] == self.n else 0.0
+        lk.exact_step_inplace(self.position, self.frame, self._speed, self.curvature, self.dt,
+                              gk.n_chunks(self.n))
         self.shift = shift
         self.steps_done += 1
         self._speed = self._speed_at(self.time)

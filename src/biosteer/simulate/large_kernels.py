@@ -30,8 +30,8 @@ configure_cache()
 import numba as nb  # noqa: E402  (the cache folder must be set before numba is imported)
 
 #: columns of the per-chunk sums of ``tva_controls``: contrast, failed lists, fallbacks,
-#: tangents (3), velocities (3)
-N_SUMS = 9
+#: tangents (3), velocities (3), and (a maximum, not a sum) the farthest stray
+N_SUMS = 10
 #: factor that makes float32 rounding (to nearest) of a non-negative bound land below it:
 #: ``float32(x (1 - 2^-23)) <= x (1 - 2^-23)(1 + 2^-24) < x``
 DOWN32 = 1.0 - 2.0**-23
@@ -177,8 +177,9 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
         ``centre + ref`` (``ref`` (n, d), centre (3,)) the lists were built on (see
         ``build_lists``).
     shift : (3,) float, m, and dmax : float, m: ``|position_j - centre - ref_j - shift| <=
-        dmax`` for all j, so an outsider is now farther than ``bound_i - delta_i - dmax``.
-        slop : float, m, absolute rounding allowance.
+        dmax`` for all j (a bound: the last step's farthest stray, measured here, plus how
+        far a step moves an agent), so an outsider is now farther than ``bound_i - delta_i -
+        dmax``. slop : float, m, absolute rounding allowance.
     expire : (n,) float32, m, or empty: a row with ``travel < expire[i]`` holds the K
         nearest of its first ``tier`` in its first K entries (in its last ranking's order,
         which Algorithm 1 sums in) and the (K+1)-th next, so it is not ranked: only the
@@ -205,7 +206,8 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
 
     Returns
     -------
-    (nchunk, N_SUMS) float, per chunk (see ``N_SUMS``).
+    (nchunk, N_SUMS) float, per chunk (see ``N_SUMS``); the last column is the chunk's
+    largest ``delta_i`` (0 when ``ref`` is empty), the next step's ``dmax`` less its move.
     """
     n, d = position.shape
     m = lists.shape[1]
@@ -213,6 +215,7 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
     kq = min(k + 1, n - 1)
     can_widen = k + 1 <= n - 1
     holds = expire.shape[0] == n and tier > kq
+    track = ref.shape[0] == n
     noisy = noise.shape[0] == n
     some = rows.shape[0] == n
     nchunk = max(min(n, nchunk), 1)
@@ -233,6 +236,7 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
         acc_contrast = 0.0
         acc_fallback = 0.0
         n_unproven = 0.0
+        strayed = 0.0
         tan0 = tan1 = tan2 = vel0 = vel1 = vel2 = 0.0
         for i in range(i0, i1):
             x0 = position[i, 0]
@@ -246,11 +250,12 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
             ranked = -1
             own = 0.0
             limit = bound[i, 0]
-            if limit < math.inf:
+            if track:
                 e0 = x0 - cen0 - ref[i, 0] - sh0
                 e1 = x1 - cen1 - ref[i, 1] - sh1
                 e2 = x2 - cen2 - ref[i, 2] - sh2 if d == 3 else 0.0
                 own = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+                strayed = max(strayed, own)
             if held:
                 for t in range(kq):
                     sl[t] = lists[i, t] + base if q < 0 else spill[q, t]
@@ -387,11 +392,12 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
         sums[ch, 6] = vel0
         sums[ch, 7] = vel1
         sums[ch, 8] = vel2
+        sums[ch, 9] = strayed
     return sums
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift, nchunk):
+def exact_step_inplace(position, frame, speed, curvature, dt, nchunk):
     """``biosteer.geometry.exact_step`` for every slot, updating ``position`` and ``frame`` in
     place (``frame`` as ``tva_controls`` takes it: the tangent in 2D, the normal being
     (-x1, x0); the quaternion in 3D, turned by the body rotation's; ``speed`` (1,): one speed
@@ -399,22 +405,15 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift
     and cosine (``large_frame_kernels.half_angle``), equal to ``exact_step``'s values to
     round-off.
 
-    Returns ``max_j |position_j - centre - ref_j - shift|`` after the step (m; 0 when ``ref``
-    is empty): how far the agents strayed from the reference positions moved by ``shift``
-    (``ref`` is kept relative to ``centre`` (3,), see ``large_layout_kernels.centred``).
+    The strays from the rebuild positions are measured by ``tva_controls``, where every
+    row's is computed anyway (here they read 8-12 B per agent more: a 2D step of 10^6 agents
+    took 6.1 instead of 4.6 ns per agent).
     """
     n, d = position.shape
     nchunk = max(min(n, nchunk), 1)
     per = (n + nchunk - 1) // nchunk
-    far = np.zeros(nchunk)
-    track = ref.shape[0] == n
     sp = 1 if speed.shape[0] == n else 0
-    # in locals: the stores to position and frame could alias them (reloaded each time, and
-    # the running maximum through memory is a chain of store-to-load waits)
-    cen0, cen1, cen2 = centre[0], centre[1], centre[2]
-    sh0, sh1, sh2 = shift[0], shift[1], shift[2]
     for chunk in nb.prange(nchunk):
-        best = 0.0
         for i in range(chunk * per, min(n, (chunk + 1) * per)):
             length = speed[i * sp] * dt
             u = curvature[i, 0]
@@ -445,16 +444,6 @@ def exact_step_inplace(position, frame, speed, curvature, dt, ref, centre, shift
                 # half / 2
                 g = 0.5 * length * half
                 turn(frame, i, ch, -v * g, u * g)
-            if track:
-                e0 = position[i, 0] - cen0 - ref[i, 0] - sh0
-                e1 = position[i, 1] - cen1 - ref[i, 1] - sh1
-                sq = e0 * e0 + e1 * e1
-                if d == 3:
-                    e2 = position[i, 2] - cen2 - ref[i, 2] - sh2
-                    sq += e2 * e2
-                best = max(best, sq)
-        far[chunk] = best
-    return math.sqrt(far.max())
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
