@@ -356,7 +356,7 @@ def test_held_rows_keep_their_nearest_while_agents_pass_each_other(d: int) -> No
     engine = LargeTVA(initial, TVAParams(k=k, mu=0.05), 0.04)
     held = expired = 0
     for _ in range(60):
-        before = engine.expire > engine._travel
+        before = engine.expire > engine.strays.travel
         engine.compute_controls(keep=True)
         state, controls = engine.snapshot(groups=False)
         index, _ = knn(state.position, k + 1)

@@ -17,10 +17,11 @@ from numpy.typing import NDArray
 from biosteer.geometry.state import AgentState
 from biosteer.laws.base import Controls, Diagnostic
 from biosteer.laws.tva import TVAParams, group_diagnostics, tva_diagnostics
-from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid, bounding_box
+from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid
 from biosteer.neighbours.knn import check_k, knn
 from biosteer.neighbours.numba_cache import kernel_threads
 from biosteer.simulate.large_lists import CandidateLists
+from biosteer.simulate.large_strays import Strays
 from biosteer.simulate.speed import ConstantSpeed, SpeedFn, as_speed_fn
 
 FloatArray = NDArray[np.float64]
@@ -37,9 +38,6 @@ REBUILD_TOTAL = 8
 #: ns per agent-step; uniform flocks unchanged; 2D gains nothing, keeps ``CELL_SCALE``).
 #: Sparse grids (tight clusters far apart) keep ``CELL_SCALE``.
 CELL_SCALE_3D = 1.0
-#: the rebuild positions, kept only to measure how far agents strayed since: float32 (half
-#: the memory; the rounding, at most 2^-24 of a coordinate, is added to every allowance)
-REF_DTYPE = np.float32
 
 
 class LargeTVA:
@@ -137,20 +135,12 @@ class LargeTVA:
         self.store = CandidateLists()
         self.bound = np.empty((0, 2), dtype=np.float32)
         self.tier = 1
-        self.ref = np.empty((0, self.dim), dtype=np.float32)
         self.expire = np.empty(0, dtype=np.float32)
-        self._travel = 0.0
-        self._ref_error = 0.0
-        self._centre = np.zeros(3)
-        self.shift = np.zeros(3)
-        self.dmax = 0.0
-        self._strayed = (-1, 0.0)
-        self._ref_scale = 0.0
+        self.strays = Strays(self.dim)
         self._grid: Grid | None = None
         self._kd_tree = False
         self._rebuild_due = True
         self._rescued = 0.0
-        self._drift = np.zeros(3)
         self.rebuilds = 0
         self._diag: dict[str, Any] = {}
         self.noise, self.seed = float(noise), int(seed)
@@ -203,7 +193,7 @@ class LargeTVA:
         from biosteer.simulate import large_layout_kernels as lay
 
         n = self.n
-        spares = [a for a in (self.bound, self.expire, self.ref)
+        spares = [a for a in (self.bound, self.expire, self.strays.ref)
                   if not np.may_share_memory(a, order)]
         lay.resort((self.position, self.frame.reshape(n, -1), self._speed.reshape(-1, 1),
                     self.ids.reshape(n, 1), self.store.lists), order, spares,
@@ -213,7 +203,6 @@ class LargeTVA:
         """New candidate lists on a grid of the current positions (or the KD-tree mode)."""
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_kernels as lk
-        from biosteer.simulate import large_layout_kernels as lay
 
         n, m = self.n, self._width(k)
         store = self.store
@@ -262,22 +251,8 @@ class LargeTVA:
             if store.store_marked(int(marked), self.position, self.ids, grid):
                 break
             same = False
-        self.ref = np.empty((0, self.dim), dtype=np.float32)
-        low, high = bounding_box(self.position)
-        self._ref_scale = max(float(high.max()), -float(low.min()))
-        # kept relative to the flock's centre, in float32: a coordinate is held to half an
-        # ulp, 2^-24 of its size, so |ref + centre - position| <= _ref_error, and every
-        # displacement measured from ref is widened by it
-        self._centre = np.zeros(3)
-        self._centre[:self.dim] = 0.5 * (low + high)
-        self.ref = np.empty((n, self.dim), dtype=REF_DTYPE)
-        lay.centred(self.position, self._centre, self.ref)
-        half = float(np.max(0.5 * (high - low)))
-        self._ref_error = math.sqrt(self.dim) * 2.0**-24 * (half + 1e-12 * self._ref_scale)
-        self.shift = np.zeros(3)
-        self.dmax = 0.0
+        self.strays.rebase(self.position)
         self.expire.fill(0.0)
-        self._travel = 0.0
         self._rebuild_due = False
         self._rescued = 0.0
         self.rebuilds += 1
@@ -291,10 +266,8 @@ class LargeTVA:
         self.store.hold_slots(np.ascontiguousarray(self._slots_of(index[ids])))
         self.tier = self.store.lists.shape[1]
         self.bound = np.full((n, 2), np.inf, dtype=np.float32)
-        self.ref = np.empty((0, self.dim), dtype=np.float32)
         self.expire = np.empty(0, dtype=np.float32)
-        self.shift = np.zeros(3)
-        self.dmax = 0.0
+        self.strays.clear()
 
     def compute_controls(self, keep: bool = False, agents: IntArray | None = None
                          ) -> dict[str, float]:
@@ -339,9 +312,8 @@ class LargeTVA:
         defined = np.empty(size, dtype=np.bool_)
         extra = np.empty(size, dtype=self.ids.dtype)
         chosen = np.empty((size, k), dtype=self.ids.dtype)
-        slop = 1e-12 * (1.0 + self._ref_scale + float(np.abs(self.shift).max()) + self.dmax)
-        # own and dmax are measured from the float32 ref: each may be short by _ref_error
-        slop += 2.0 * self._ref_error
+        strays = self.strays
+        slop = strays.slop()
         normals = np.empty((0, d - 1))
         if self.noise > 0:
             if self._normals is None:
@@ -355,20 +327,21 @@ class LargeTVA:
         chunks = lk.tva_controls(
             self.position, self.frame, self._speed, self.ids, self.store.lists,
             self.store.spill, self.store.spilled, self.store.rel, self.tier, self.bound,
-            self.ref, self._centre, self.shift, self.dmax, slop, self.expire, self._travel,
+            strays.ref, strays.centre, strays.shift, strays.dmax, slop, self.expire,
+            strays.travel,
             k, float(self.params.mu), float(self.params.fallback_tol), grid.cell_start,
             grid.cell_items, grid.cell_key, grid.table, spec.origin, spec.dims, spec.inv_h,
             spec.margin, self.curvature, keep, rows, chosen, theta, fallback, defined, extra,
             normals, self._sigma, gk.n_chunks(n))
         sums = chunks.sum(axis=0)  # and the farthest stray from ref, measured on this state
-        self._strayed = (self.steps_done, float(chunks[:, 9].max()))
+        strays.measured(self.steps_done, float(chunks[:, 9].max()))
         # rescues are the visible part of lists running out: rebuild at n/256 in one step or
         # n/8 since the last rebuild (measured against n/32, n/2 and n/1024, n/32 on 10^6
         # agents, 2D/3D, uniform/clusters, 200 steps: see the commit that set them)
         self._rescued += float(sums[1])
         if sums[1] * REBUILD_STEP > n or self._rescued * REBUILD_TOTAL > n:
             self._rebuild_due = True
-        self._drift[:d] = sums[6:6 + d] / n
+        strays.drift[:d] = sums[6:6 + d] / n
         summary = {
             "flock_contrast": float(sums[0]),
             "polarization": float(np.linalg.norm(sums[3:3 + d] / n)),
@@ -390,23 +363,12 @@ class LargeTVA:
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_kernels as lk
 
-        # any common shift keeps the bound valid; the mean drift keeps delta_max small
-        shift = self.shift + self._drift * self.dt
-        # no agent moves farther than its arc, speed * dt; the position's rounding is added
         if self._speed_fn is not None or self._vmax is None:
             self._vmax = float(self._speed.max())
-        move = (self._vmax * self.dt * (1.0 + 1e-12)
-                + 1e-15 * (1.0 + self._ref_scale + float(np.abs(shift).max()) + self.dmax))
-        self._travel += move
-        # the farthest stray after the step: the one measured on this state (else the last
-        # bound), plus the step's move and the shift's
-        at, strayed = self._strayed
-        far = (strayed if at == self.steps_done else self.dmax) + move
-        far += float(np.linalg.norm(shift - self.shift)) * (1.0 + 1e-12)
-        self.dmax = far if not self._kd_tree and self.ref.shape[0] == self.n else 0.0
+        tracked = not self._kd_tree and self.strays.ref.shape[0] == self.n
+        self.strays.advance(self.steps_done, self._vmax, self.dt, tracked)
         lk.exact_step_inplace(self.position, self.frame, self._speed, self.curvature, self.dt,
                               gk.n_chunks(self.n))
-        self.shift = shift
         self.steps_done += 1
         self._speed = self._speed_at(self.time)
 
