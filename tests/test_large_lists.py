@@ -99,9 +99,7 @@ def test_resort_moves_wide_rows_as_fancy_indexing_does(spread: float, dtype: Any
     if reach <= lay.NEAR_REACH:
         for chunks in range(1, 6):
             rows = lists.copy()
-            window = 1 << max(reach.bit_length(), 1)
-            lay.permute_rows_near(rows, order, reach, np.empty((chunks, 2 * reach, w), dtype),
-                                  np.empty((chunks, window, w), dtype))
+            lay.permute_near(rows, order, reach, chunks)
             np.testing.assert_array_equal(rows, lists[order])
     for spares in ([], [np.empty((n, 3), dtype=np.float32)]):  # scratch lent, or not
         rows = lists.copy()

@@ -121,8 +121,7 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
         if dtype == np.int16:
             lay.permute_columns(small, order, small[:, 0].copy())
         lay.permute_rows(small, order, np.empty(2, dtype=np.bool_))
-        lay.permute_rows_near(small, order, 0, np.empty((1, 0, 2), dtype),
-                              np.empty((1, 2, 2), dtype))
+        lay.permute_near(small, order, 0, 1)
     if ism:
         spins = LargeISM(flock, ISMParams(k=3, temperature=0.1 if noise else 0.0), 0.04)
         spins.compute_controls()

@@ -365,8 +365,7 @@ class LargeTVA:
 
         if self._speed_fn is not None or self._vmax is None:
             self._vmax = float(self._speed.max())
-        tracked = not self._kd_tree and self.strays.ref.shape[0] == self.n
-        self.strays.advance(self.steps_done, self._vmax, self.dt, tracked)
+        self.strays.advance(self.steps_done, self._vmax, self.dt)
         lk.exact_step_inplace(self.position, self.frame, self._speed, self.curvature, self.dt,
                               gk.n_chunks(self.n))
         self.steps_done += 1

@@ -148,6 +148,20 @@ def permute_columns(rows, order, scratch):
             rows[s, c] = scratch[s]
 
 
+def permute_near(rows: Any, order: Any, reach: int, chunks: int,
+                 scratch: Any = None) -> None:
+    """``permute_rows_near`` on ``chunks`` work units, with its halo and window (a few rows
+    either side of each unit's range, and a window behind it) taken from ``scratch(dtype,
+    count)`` (default: new memory)."""
+    w = rows.shape[1]
+    window = 1 << max(int(reach).bit_length(), 1)
+    count = chunks * (2 * reach + window) * w
+    flat = np.empty(count, rows.dtype) if scratch is None else scratch(rows.dtype, count)
+    cut = chunks * 2 * reach * w
+    permute_rows_near(rows, order, reach, flat[:cut].reshape(chunks, 2 * reach, w),
+                      flat[cut:].reshape(chunks, window, w))
+
+
 def resort(tables: Any, order: Any, spares: Any, renumber: Any = None) -> None:
     """Permute every (n, w) array of ``tables`` in place so that row ``s`` holds old row
     ``order[s]`` (skipped, as any table, when it has not n rows), then call ``renumber``
@@ -173,21 +187,14 @@ def resort(tables: Any, order: Any, spares: Any, renumber: Any = None) -> None:
             continue
         # narrow rows: a column at a time, in parallel (one column of scratch); wide rows
         # (the lists): one pass, or the cycle walk, which reads each row once
-        w = rows.shape[1]
-        if w * rows.itemsize <= 32:
+        if rows.shape[1] * rows.itemsize <= 32:
             permute_columns(rows, order, scratch(rows.dtype))
             continue
         if reach is None:
             reach = int(reach_of(order))
         if reach <= NEAR_REACH:
-            # a few rows either side of each thread's range, and a window behind it, in a
-            # spare's memory (3D clusters: ~8 MB for 10^6 agents)
-            chunks = max(min(nb.get_num_threads(), n), 1)
-            window = 1 << max(int(reach).bit_length(), 1)
-            flat = scratch(rows.dtype, chunks * (2 * reach + window) * w)
-            cut = chunks * 2 * reach * w
-            permute_rows_near(rows, order, reach, flat[:cut].reshape(chunks, 2 * reach, w),
-                              flat[cut:].reshape(chunks, window, w))
+            # in a spare's memory (3D clusters: ~8 MB for 10^6 agents)
+            permute_near(rows, order, reach, max(min(nb.get_num_threads(), n), 1), scratch)
         else:
             permute_rows(rows, order, scratch(np.bool_))
     if renumber is not None:

@@ -77,10 +77,10 @@ class Strays:
         """The farthest stray of state ``step``, as ``tva_controls`` measured it (m)."""
         self._measured = (step, farthest)
 
-    def advance(self, step: int, vmax: float, dt: float, tracked: bool) -> None:
+    def advance(self, step: int, vmax: float, dt: float) -> None:
         """State ``step`` moves on by ``dt`` (s), no agent faster than ``vmax`` (m/s): the
-        shift follows the mean drift, ``travel`` and ``dmax`` grow by the farthest move.
-        ``tracked``: the flock has rebuild positions to stray from (else ``dmax`` stays 0)."""
+        shift follows the mean drift, ``travel`` and ``dmax`` grow by the farthest move
+        (``dmax`` stays 0 without rebuild positions to stray from)."""
         # any common shift keeps the bound valid; the mean drift keeps delta_max small
         shift = self.shift + self.drift * dt
         # no agent moves farther than its arc, speed * dt; the position's rounding is added
@@ -92,5 +92,5 @@ class Strays:
         at, strayed = self._measured
         far = (strayed if at == step else self.dmax) + move
         far += float(np.linalg.norm(shift - self.shift)) * (1.0 + 1e-12)
-        self.dmax = far if tracked else 0.0
+        self.dmax = far if self.ref.shape[0] else 0.0
         self.shift = shift
