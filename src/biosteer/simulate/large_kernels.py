@@ -224,6 +224,9 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
     # in locals: the loop's stores could alias the arrays, so they would be loaded each time
     cen0, cen1, cen2 = centre[0], centre[1], centre[2]
     sh0, sh1, sh2 = shift[0], shift[1], shift[2]
+    # one speed for all: the curvature's factors mu / nu and sigma / nu once
+    gain0 = mu / speed[0]
+    kick0 = sigma / speed[0]
     for ch in nb.prange(nchunk):
         i0 = ch * per
         i1 = min(n, i0 + per)
@@ -324,11 +327,10 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                         v0 += nu * frame[j, 0, 0]
                         v1 += nu * frame[j, 0, 1]
                     scale += nu
-                v0 = v0 / width
-                v1 = v1 / width
-                v2 = v2 / width
+                # sums, not means: the direction and the test ``norm <= tol * scale`` do
+                # not depend on the common factor (round-off aside), and each division is
+                # ~4 ns of a row (perf: 10^6 agents, 2D, 9 divisions in a row's chain)
                 norm = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-                scale = scale / width
                 if width == k:
                     fell_back = norm <= tol * scale
                     if fell_back and can_widen:
@@ -336,31 +338,28 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                         continue
                 break
             ok = norm > tol * scale
-            if ok:
-                v0 = v0 / norm
-                v1 = v1 / norm
-                v2 = v2 / norm
-            else:
-                v0 = 0.0
-                v1 = 0.0
-                v2 = 0.0
+            inv = 1.0 / norm if ok else 0.0
+            v0 = v0 * inv
+            v1 = v1 * inv
+            v2 = v2 * inv
             nu_i = speed[i] if sp else speed[0]
+            gain, kick = (mu / nu_i, sigma / nu_i) if sp else (gain0, kick0)
             if d == 3:
                 t0, t1, t2 = tangent(frame, i)
                 y0, y1, y2, z0, z1, z2 = normals(frame, i)
                 dot = t0 * v0 + t1 * v1 + t2 * v2
                 tr = y0 * v0 + y1 * v1 + y2 * v2
-                curvature[i, 1] = mu * (z0 * v0 + z1 * v1 + z2 * v2) / nu_i
+                curvature[i, 1] = (z0 * v0 + z1 * v1 + z2 * v2) * gain
             else:
                 t0 = frame[i, 0, 0]
                 t1 = frame[i, 0, 1]
                 t2 = 0.0
                 dot = t0 * v0 + t1 * v1
                 tr = -t1 * v0 + t0 * v1
-            curvature[i, 0] = mu * tr / nu_i
+            curvature[i, 0] = tr * gain
             if noisy:
                 for b in range(d - 1):
-                    curvature[i, b] = curvature[i, b] + (sigma * noise[i, b]) / nu_i
+                    curvature[i, b] = curvature[i, b] + noise[i, b] * kick
             contrast = 1.0 - dot
             acc_contrast += contrast
             acc_fallback += 1.0 if fell_back else 0.0
