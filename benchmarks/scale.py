@@ -16,7 +16,9 @@ numpy's and the engine's buffers), divided by n; the initial state the caller ho
 history (none here) are not counted. ``engine ns`` is wall time per agent-step (``median step``:
 the median of the timed steps' wall times, printed beside it because bursts of time stolen from
 this VM move the mean by tens of percent between runs; the targets are checked on the mean),
-``cpu ns`` the CPU
+``long`` is the mean over the first ``LONG_STEPS`` steps (10^5 agents and more), the timed
+50 and the same engine on, so that a uniform flock's rebuilds (its first comes after ~65 steps)
+are counted as a clustered flock's are; ``cpu ns`` the CPU
 time of all threads (robust when other work shares the cores; on an idle 2-core machine wall is
 about half of it); ``1st step`` is the cold first step (lists built from scratch); ``rebuilds``
 counts list rebuilds during the timed steps. The flock: n agents uniform in a square / cube of
@@ -24,10 +26,12 @@ density 1 per m^2 / m^3 (``clusters``: 20 Gaussian clusters), random headings, 0
 dt = 0.04 s. The reference step is ``knn`` (cKDTree, all cores) for K + 1 neighbours, Algorithm 1's
 mean direction, the TVA curvature and ``exact_step`` in numpy. ``groups ns`` is the labelling of the
 communication groups of one recorded step (union-find over the K-NN edges) per agent; ``noise``
-the extra cost of a step with ``[noise] rotational_diffusion`` (steps with and without noise
-interleaved); ``load`` the 1-minute load average at the end of the case. ``--all`` runs n = 10^6,
-K = 7 in 2D and 3D, uniform and clustered, then the README's million-agent command (wall time,
-kernels cached) and the 10^8 case, and prints each figure beside its target.
+the extra cost of a step with ``[noise] rotational_diffusion`` (blocks of 5 steps with and without
+noise interleaved: the ratio of the sums, and the median of each noisy block over the quiet one
+before it, which a rebuild in one block or a burst of load moves less); ``load`` the 1-minute
+load average at the end of the case. ``--all`` runs n = 10^6, K = 7 in 2D and 3D, uniform and
+clustered, then the README's million-agent command (wall time, kernels cached) and the 10^8 case,
+and prints each figure beside its target.
 This is a benchmark, not a test: it prints figures and asserts nothing.
 """
 
@@ -42,6 +46,9 @@ import time
 import tracemalloc
 
 import numpy as np
+
+#: the long run of a case of 10^5 agents or more: steps from the first, rebuilds included
+LONG_STEPS = 200
 
 
 def make_flock(n: int, d: int, layout: str, seed: int = 0):  # type: ignore[no-untyped-def]
@@ -72,7 +79,8 @@ def reference_step(state, params, dt):  # type: ignore[no-untyped-def]
     return AgentState(position, frame, state.speed, state.time + dt)
 
 
-def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) -> dict:
+def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int,
+             long_steps: int = 0) -> dict:
     from biosteer.laws.tva import TVAParams
     from biosteer.simulate.large import LargeTVA
 
@@ -101,6 +109,13 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
     t_engine = (time.perf_counter() - t0) / steps
     c_engine = (time.process_time() - c0) / steps
     rebuilds = engine.rebuilds
+    # the long run: the same engine on to LONG_STEPS, so that a uniform flock's rebuilds
+    # (its first comes after ~65 steps) are in its figure as a clustered flock's are
+    t1 = time.perf_counter()
+    for _ in range(long_steps - steps):
+        engine.step()
+    t_long = (t_engine * steps + time.perf_counter() - t1) / max(long_steps, steps)
+    long_rebuilds = engine.rebuilds
     del engine
     # memory in a run of its own: tracemalloc slows every allocation down
     tracemalloc.start()
@@ -128,15 +143,17 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
     quiet.step()
     noisy.step()
     quiet.rebuilds = noisy.rebuilds = 0
-    t_quiet = t_noisy = 0.0
+    blocks: list[list[float]] = [[], []]
     for _ in range(max(steps // 5, 2)):
         for eng, acc in ((quiet, 0), (noisy, 1)):
             t0 = time.perf_counter()
             for _ in range(5):
                 eng.step()
-            took = time.perf_counter() - t0
-            t_quiet, t_noisy = (t_quiet + took, t_noisy) if acc == 0 else (t_quiet,
-                                                                            t_noisy + took)
+            blocks[acc].append(time.perf_counter() - t0)
+    t_quiet, t_noisy = sum(blocks[0]), sum(blocks[1])
+    # each noisy block over the quiet one just before it: robust to load that comes and
+    # goes, and to a rebuild in one block (the median pair has none)
+    paired = float(np.median(np.array(blocks[1]) / np.array(blocks[0]))) - 1
     # a rebuild costs ~20 steps: one more in either window moves the ratio by tens of %
     noise_rebuilds = [quiet.rebuilds, noisy.rebuilds]
     del quiet, noisy
@@ -151,7 +168,10 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int) ->
             "engine_cpu_ns": c_engine / n * 1e9, "rebuilds": rebuilds,
             "first_step_ns": t_first / n * 1e9, "ref_ns": t_ref / n * 1e9,
             "peak_bytes_per_agent": peak / n, "steps": steps, "ref_steps": ref_steps,
+            "long_ns": t_long / n * 1e9, "long_steps": long_steps,
+            "long_rebuilds": long_rebuilds,
             "groups_ns_per_agent": t_groups / n * 1e9, "noise_overhead": t_noisy / t_quiet - 1,
+            "noise_overhead_paired": paired,
             "noise_rebuilds": noise_rebuilds,
             "load": os.getloadavg()[0]}
 
@@ -256,9 +276,11 @@ def run_all() -> None:
                       f" reference {r['ref_ns']:.0f} ns, "
                       f"{r['ref_ns'] / r['engine_ns']:.1f}x, {r['peak_bytes_per_agent']:.0f} "
                       f"B/agent, groups {r['groups_ns_per_agent'] * r['n'] * 1e-6:.0f} ms, noise "
-                      f"+{100 * r['noise_overhead']:.1f}% (rebuilds without / with noise "
-                      f"{r['noise_rebuilds'][0]} / {r['noise_rebuilds'][1]}), rebuilds "
-                      f"{r['rebuilds']}, load {r['load']:.2f}", flush=True)
+                      f"+{100 * r['noise_overhead']:.1f}% (paired blocks' median "
+                      f"+{100 * r['noise_overhead_paired']:.1f}%; rebuilds without / with "
+                      f"noise {r['noise_rebuilds'][0]} / {r['noise_rebuilds'][1]}), rebuilds "
+                      f"{r['rebuilds']}; over {r['long_steps']} steps {r['long_ns']:.1f} ns "
+                      f"({r['long_rebuilds']} rebuilds), load {r['load']:.2f}", flush=True)
     # how the step scales with threads: the same cases on one thread
     for d in (2, 3):
         one = run_subprocess_case(1_000_000, d, 7, "uniform", threads=1)
@@ -302,7 +324,11 @@ def run_all() -> None:
             mem_target)
         add(f"{d}D clustered / uniform", c["engine_ns"] / u["engine_ns"] if u and c else None,
             ".2f", 1.3)
+        add(f"{d}D   (over {LONG_STEPS} steps)", c["long_ns"] / u["long_ns"] if u and c else None,
+            ".2f", 1.3)
         add(f"{d}D noise overhead %", 100 * u["noise_overhead"] if u else None, ".1f", 15)
+        add(f"{d}D   (paired blocks' median)",
+            100 * u["noise_overhead_paired"] if u else None, ".1f", 15)
     u2 = cases.get(("uniform", 2))
     groups_ms = u2["groups_ns_per_agent"] * u2["n"] * 1e-6 if u2 else None
     add("groups of 10^6, ms per record", groups_ms, ".0f", 100)
@@ -341,7 +367,8 @@ def main() -> None:
         n, d, k = args.case
         steps = 50
         ref_steps = int(min(20, max(2, 2e6 // n)))
-        print(json.dumps(run_case(n, d, k, args.layout, steps, ref_steps)))
+        long_steps = LONG_STEPS if n >= 100_000 else steps
+        print(json.dumps(run_case(n, d, k, args.layout, steps, ref_steps, long_steps)))
         return
     sizes = [1_000, 10_000] if args.quick else [1_000, 10_000, 100_000, 1_000_000]
     if args.sizes:
