@@ -115,14 +115,14 @@ def test_subnormal_turn_is_a_straight_step() -> None:
     """A turning angle so small that its half underflows to 0 (the smallest subnormal) is a
     straight step, not 0 / 0 (a 10^5-agent run went NaN at step 205 and hung the rebuild)."""
     from biosteer.simulate import large_frame_kernels as fk
-    from biosteer.simulate import large_kernels as lk
+    from biosteer.simulate import large_step_kernels as sk
 
     for d in (2, 3):
         position = np.zeros((1, d))
         # as the engine keeps it: the tangent in 2D, the quaternion in 3D
         frame = np.eye(d)[None, :1].copy() if d == 2 else fk.quaternions(np.eye(3)[None])
         curvature = np.full((1, d - 1), 5e-324)
-        lk.exact_step_inplace(position, frame, np.ones(1), curvature, 1.0, 1)
+        sk.exact_step_inplace(position, frame, np.ones(1), curvature, 1.0, 1)
         np.testing.assert_allclose(position[0], np.eye(d)[0], atol=1e-15)
         np.testing.assert_allclose(fk.whole_frames(frame, d)[0], np.eye(d), atol=1e-15)
 
@@ -524,3 +524,53 @@ def test_half_angle_series_agree_with_the_sine_to_an_ulp() -> None:
         ulp = np.spacing(np.abs(exact[c].astype(np.float64)))
         err = np.abs(got[:, c].astype(np.longdouble) - exact[c]) / ulp
         assert float(err.max()) <= 1.5, name  # the library's sinc, sin / x: up to 1.47
+
+
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("per_agent", [False, True])
+def test_vectorised_step_is_each_rows_own_and_exact_steps(d: int, per_agent: bool) -> None:
+    """The exact step of a chunk (vectorised, rows beyond the series' limit stepped after)
+    gives every row what it gets stepped alone, bit for bit, whatever its neighbours in the
+    chunk, and agrees with ``exact_step`` on whole frames to round-off, with half angles on
+    both sides of ``SERIES_LIMIT`` (and exactly on it) and a NaN curvature kept to its row."""
+    from biosteer.geometry import exact_step
+    from biosteer.simulate import large_frame_kernels as fk
+    from biosteer.simulate import large_step_kernels as sk
+
+    rng = np.random.default_rng(11)
+    n, dt = 2_003, 0.04  # not a multiple of the vector width
+    speed = rng.uniform(0.03, 0.09, n) if per_agent else np.full(1, 0.06)
+    length = (speed if per_agent else np.full(n, speed[0])) * dt
+    frames = random_frames(n, d, rng)
+    # half angles from 0 to 3 SERIES_LIMIT, a quarter of them beyond the limit
+    half = rng.uniform(0, 1.33 * fk.SERIES_LIMIT, n) * rng.choice([-1, 1], n)
+    half[::97] = fk.SERIES_LIMIT
+    half[1::97] = np.nextafter(fk.SERIES_LIMIT, 1.0)
+    if d == 2:
+        curvature = (2 * half / length)[:, None]
+    else:
+        phi = rng.uniform(0, 2 * np.pi, n)
+        curvature = (2 * np.abs(half) / length)[:, None] * np.stack([np.cos(phi), np.sin(phi)], 1)
+    curvature[500] = np.nan
+    position = rng.uniform(-50, 50, (n, d))
+    held = frames[:, :1].copy() if d == 2 else fk.quaternions(frames)
+    together = (position.copy(), held.copy())
+    sk.exact_step_inplace(together[0], together[1], speed, curvature, dt, 3)
+    for i in range(n):
+        one = (position[i:i + 1].copy(), held[i:i + 1].copy())
+        sk.exact_step_inplace(one[0], one[1], speed[i:i + 1] if per_agent else speed,
+                              curvature[i:i + 1], dt, 1)
+        assert np.array_equal(one[0], together[0][i:i + 1], equal_nan=True), i
+        assert np.array_equal(one[1], together[1][i:i + 1], equal_nan=True), i
+    if d == 2:
+        # a frame taken over with ``own`` stays (n, 2, 2): its tangents step alike
+        whole = (position.copy(), frames.copy())
+        sk.exact_step_inplace(whole[0], whole[1], speed, curvature, dt, 3)
+        assert np.array_equal(whole[0], together[0], equal_nan=True)
+        assert np.array_equal(whole[1][:, :1], together[1], equal_nan=True)
+    ok = np.isfinite(curvature).all(axis=1)
+    assert np.isnan(together[0][500]).all() and ok.sum() == n - 1
+    want_p, want_f = exact_step(position, frames, length / dt, curvature, dt)
+    np.testing.assert_allclose(together[0][ok], want_p[ok], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(fk.whole_frames(together[1], d)[ok], want_f[ok], rtol=0,
+                               atol=1e-13)

@@ -78,8 +78,9 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     from biosteer.simulate import large_kernels as lk
     from biosteer.simulate import large_layout_kernels as lay
     from biosteer.simulate import large_list_kernels as ll
+    from biosteer.simulate import large_step_kernels as sk
 
-    kernels = [lk.tva_controls, lk.build_lists, lk.exact_step_inplace, lk.scatter_snapshot,
+    kernels = [lk.tva_controls, lk.build_lists, sk.exact_step_inplace, lk.scatter_snapshot,
                lay.permute_columns, lay.permute_rows, lay.permute_rows_near, lay.reach_of,
                ll.renumber, ll.spill_lists, lay.centred,
                fk.to_frames, ek.bounding_box]

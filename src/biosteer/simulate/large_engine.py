@@ -361,12 +361,12 @@ class LargeTVA:
 
     def _advance(self) -> None:
         from biosteer.neighbours import grid_kernels as gk
-        from biosteer.simulate import large_kernels as lk
+        from biosteer.simulate import large_step_kernels as sk
 
         if self._speed_fn is not None or self._vmax is None:
             self._vmax = float(self._speed.max())
         self.strays.advance(self.steps_done, self._vmax, self.dt)
-        lk.exact_step_inplace(self.position, self.frame, self._speed, self.curvature, self.dt,
+        sk.exact_step_inplace(self.position, self.frame, self._speed, self.curvature, self.dt,
                               gk.n_chunks(self.n))
         self.steps_done += 1
         self._speed = self._speed_at(self.time)

@@ -4,7 +4,7 @@ A 3D frame (rows x, y, z: the tangent and the two normals, right-handed) is kept
 quaternion ``(w, x, y, z)`` of the rotation whose columns are those rows: 32 B per agent
 instead of 72. The rows are polynomials in the quaternion (no trigonometry), equal to the
 frame's to round-off; ``exact_step``'s turn is a product with the quaternion of the body
-rotation, normalised again after every step (see ``large_kernels.exact_step_inplace``).
+rotation, normalised again after every step (see ``large_step_kernels.exact_step_inplace``).
 Arrays are (n, 1, 4), so that the kernels index a 2D tangent row (n, 1, 2) and a quaternion
 alike.
 """
@@ -36,51 +36,71 @@ SERIES_LIMIT = 0.1
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
+def half_angle_series(ha):
+    """``half_angle`` from the Taylor polynomials (for ``|ha| <= SERIES_LIMIT``): no
+    branch and no call, so that a loop of them is vectorised."""
+    h2 = ha * ha
+    sinc = 1.0 - h2 * (1.0 / 6.0) * (1.0 - h2 * (1.0 / 20.0) * (
+        1.0 - h2 * (1.0 / 42.0) * (1.0 - h2 * (1.0 / 72.0))))
+    ch = 1.0 - h2 * 0.5 * (1.0 - h2 * (1.0 / 12.0) * (
+        1.0 - h2 * (1.0 / 30.0) * (1.0 - h2 * (1.0 / 56.0))))
+    return ha * sinc, ch, sinc
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def half_angle(ha):
     """``sin(ha)``, ``cos(ha)`` and ``sin(ha) / ha`` (1 at 0) of a half turning angle,
     to round-off: below ``SERIES_LIMIT`` from their Taylor polynomials (a step of 10^6
     agents spent 2-4 of its 8-11 ns per agent in the library's sine and cosine), else
     from the library."""
     if abs(ha) <= SERIES_LIMIT:
-        h2 = ha * ha
-        sinc = 1.0 - h2 * (1.0 / 6.0) * (1.0 - h2 * (1.0 / 20.0) * (
-            1.0 - h2 * (1.0 / 42.0) * (1.0 - h2 * (1.0 / 72.0))))
-        ch = 1.0 - h2 * 0.5 * (1.0 - h2 * (1.0 / 12.0) * (
-            1.0 - h2 * (1.0 / 30.0) * (1.0 - h2 * (1.0 / 56.0))))
-        return ha * sinc, ch, sinc
+        return half_angle_series(ha)
     sh = math.sin(ha)
     return sh, math.cos(ha), sh / ha
 
 
 @nb.njit(cache=True, inline="always")
-def tangent(quat, j):
-    """Row x (the tangent) of slot ``j``'s frame."""
-    w, x, y, z = quat[j, 0, 0], quat[j, 0, 1], quat[j, 0, 2], quat[j, 0, 3]
+def tangent_of(w, x, y, z):
+    """Row x (the tangent) of the frame of the unit quaternion (w, x, y, z)."""
     return 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
 
 
 @nb.njit(cache=True, inline="always")
-def normals(quat, i):
-    """Rows y and z (the two normals) of slot ``i``'s frame, six numbers."""
-    w, x, y, z = quat[i, 0, 0], quat[i, 0, 1], quat[i, 0, 2], quat[i, 0, 3]
+def normals_of(w, x, y, z):
+    """Rows y and z (the two normals) of the frame of (w, x, y, z), six numbers."""
     return (2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x),
             2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
 
 
 @nb.njit(cache=True, inline="always")
-def turn(quat, i, ch, py, pz):
-    """Slot ``i``'s quaternion times ``(ch, 0, py, pz)`` (a turn about the body's x = 0
-    plane's axis), normalised again (first order: ``|q|^2 - 1`` is a few ulps)."""
-    w, x, y, z = quat[i, 0, 0], quat[i, 0, 1], quat[i, 0, 2], quat[i, 0, 3]
+def turned_of(w, x, y, z, ch, py, pz):
+    """(w, x, y, z) times ``(ch, 0, py, pz)`` (a turn about the body's x = 0 plane's
+    axis), normalised again (first order: ``|q|^2 - 1`` is a few ulps): four numbers."""
     nw = w * ch - y * py - z * pz
     nx = x * ch + y * pz - z * py
     ny = y * ch + w * py - x * pz
     nz = z * ch + w * pz + x * py
     r = 1.5 - 0.5 * (nw * nw + nx * nx + ny * ny + nz * nz)
-    quat[i, 0, 0] = nw * r
-    quat[i, 0, 1] = nx * r
-    quat[i, 0, 2] = ny * r
-    quat[i, 0, 3] = nz * r
+    return nw * r, nx * r, ny * r, nz * r
+
+
+@nb.njit(cache=True, inline="always")
+def tangent(quat, j):
+    """Row x (the tangent) of slot ``j``'s frame."""
+    return tangent_of(quat[j, 0, 0], quat[j, 0, 1], quat[j, 0, 2], quat[j, 0, 3])
+
+
+@nb.njit(cache=True, inline="always")
+def normals(quat, i):
+    """Rows y and z (the two normals) of slot ``i``'s frame, six numbers."""
+    return normals_of(quat[i, 0, 0], quat[i, 0, 1], quat[i, 0, 2], quat[i, 0, 3])
+
+
+@nb.njit(cache=True, inline="always")
+def turn(quat, i, ch, py, pz):
+    """Slot ``i``'s quaternion turned by ``turned_of``, in place."""
+    quat[i, 0, 0], quat[i, 0, 1], quat[i, 0, 2], quat[i, 0, 3] = turned_of(
+        quat[i, 0, 0], quat[i, 0, 1], quat[i, 0, 2], quat[i, 0, 3], ch, py, pz)
 
 
 @nb.njit(cache=True, inline="always")

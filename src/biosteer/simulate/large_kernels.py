@@ -1,10 +1,10 @@
-"""Numba kernels of the large-flock TVA engine: neighbours + TVA law, then the exact step.
+"""Numba kernels of the large-flock TVA engine: candidate lists, neighbours + TVA law.
 
 Imported lazily by ``biosteer.simulate.large``. All arrays are in the engine's slot order
-(cell order); ``ids`` maps a slot to its agent index, which breaks distance ties. The law and
-the step repeat, per agent, the formulas of ``biosteer.laws.tva`` and
-``biosteer.geometry.exact_step`` in the same order of operations, so results agree with the
-array engine to round-off.
+(cell order); ``ids`` maps a slot to its agent index, which breaks distance ties. The law
+repeats, per agent, the formulas of ``biosteer.laws.tva`` (on sums rather than means, see
+``tva_controls``), so results agree with the array engine to round-off; the exact step is
+``biosteer.simulate.large_step_kernels``'s.
 """
 
 from __future__ import annotations
@@ -17,10 +17,8 @@ from biosteer.neighbours.ball_kernels import knn_ball_rows
 from biosteer.neighbours.grid_kernels import before, dist2, knn_range
 from biosteer.neighbours.numba_cache import configure_cache
 from biosteer.simulate.large_frame_kernels import (
-    half_angle,
     normals,
     tangent,
-    turn,
     write_frame,
 )
 from biosteer.simulate.large_list_kernels import decode, encode, spill_row
@@ -393,56 +391,6 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
         sums[ch, 8] = vel2
         sums[ch, 9] = strayed
     return sums
-
-
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def exact_step_inplace(position, frame, speed, curvature, dt, nchunk):
-    """``biosteer.geometry.exact_step`` for every slot, updating ``position`` and ``frame`` in
-    place (``frame`` as ``tva_controls`` takes it: the tangent in 2D, the normal being
-    (-x1, x0); the quaternion in 3D, turned by the body rotation's; ``speed`` (1,): one speed
-    for all). ``cos a``, ``sinc a`` and ``(1 - cos a) / a^2`` come from the half angle's sine
-    and cosine (``large_frame_kernels.half_angle``), equal to ``exact_step``'s values to
-    round-off.
-
-    The strays from the rebuild positions are measured by ``tva_controls``, where every
-    row's is computed anyway (here they read 8-12 B per agent more: a 2D step of 10^6 agents
-    took 6.1 instead of 4.6 ns per agent).
-    """
-    n, d = position.shape
-    nchunk = max(min(n, nchunk), 1)
-    per = (n + nchunk - 1) // nchunk
-    sp = 1 if speed.shape[0] == n else 0
-    for chunk in nb.prange(nchunk):
-        for i in range(chunk * per, min(n, (chunk + 1) * per)):
-            length = speed[i * sp] * dt
-            u = curvature[i, 0]
-            v = curvature[i, 1] if d == 3 else 0.0
-            a = math.sqrt(u * u + v * v) * length if d == 3 else u * length
-            # the sine and cosine of the half angle give cos a, sinc a and f(a) (half
-            # the smallest subnormal angle is 0: its sinc is 1, not 0 / 0)
-            sh, ch, half = half_angle(0.5 * a)
-            ls = length * half * ch
-            lf = length * length * 0.5 * half * half
-            if d == 2:
-                c = 1.0 - 2.0 * sh * sh
-                x0, x1 = frame[i, 0, 0], frame[i, 0, 1]
-                y0, y1 = -x1, x0
-                position[i, 0] += ls * x0 + (lf * u) * y0
-                position[i, 1] += ls * x1 + (lf * u) * y1
-                s = u * ls
-                frame[i, 0, 0] = c * x0 + s * y0
-                frame[i, 0, 1] = c * x1 + s * y1
-            else:
-                t0, t1, t2 = tangent(frame, i)
-                y0, y1, y2, z0, z1, z2 = normals(frame, i)
-                position[i, 0] += ls * t0 + lf * (u * y0 + v * z0)
-                position[i, 1] += ls * t1 + lf * (u * y1 + v * z1)
-                position[i, 2] += ls * t2 + lf * (u * y2 + v * z2)
-                # the body turns by a about (0, -v, u) / |(u, v)|: the quaternion
-                # (cos a/2, 0, -v, u) sin(a/2) / |(u, v)|, and sin(a/2) / |(u, v)| = length
-                # half / 2
-                g = 0.5 * length * half
-                turn(frame, i, ch, -v * g, u * g)
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
