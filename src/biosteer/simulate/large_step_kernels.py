@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from biosteer.neighbours.numba_cache import configure_cache
 from biosteer.simulate.large_frame_kernels import (
     SERIES_LIMIT,
@@ -109,26 +111,30 @@ def _row_3d(pos, fr, curv, i, length):
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
-def _loop(pos, fr, curv, spd, length, dt, m, d, fs):
+def _loop(pos, fr, curv, spd, length, dt, m, d, fs, beyond):
     """``_row_2d`` / ``_row_3d`` over the ``m`` rows of the views, each at ``spd[i] dt``
-    (``spd`` (m,)) or all at ``length``. ``d`` and ``fs`` are constants where it is called:
-    a stride known only at run time is not vectorised."""
+    (``spd`` (m,)) or all at ``length``; ``beyond[i]`` marks the rows left. ``d`` and ``fs``
+    are constants where it is called: a stride known only at run time is not vectorised."""
     far = 0
     if spd.shape[0] == m:
         for i in range(m):
-            far += (_row_2d(pos, fr, curv, i, spd[i] * dt, fs) if d == 2
-                    else _row_3d(pos, fr, curv, i, spd[i] * dt))
+            f = (_row_2d(pos, fr, curv, i, spd[i] * dt, fs) if d == 2
+                 else _row_3d(pos, fr, curv, i, spd[i] * dt))
+            beyond[i] = f
+            far += f
     else:
         for i in range(m):
-            far += (_row_2d(pos, fr, curv, i, length, fs) if d == 2
-                    else _row_3d(pos, fr, curv, i, length))
+            f = (_row_2d(pos, fr, curv, i, length, fs) if d == 2
+                 else _row_3d(pos, fr, curv, i, length))
+            beyond[i] = f
+            far += f
     return far
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
-def _near_rows(position, frame, speed, curvature, dt, i0, i1):
+def _near_rows(position, frame, speed, curvature, dt, i0, i1, beyond):
     """The rows ``i0 <= i < i1`` within the series' limit, stepped; returns how many are
-    beyond it (left for ``_far_rows``)."""
+    beyond it (left for ``_far_rows``, marked in ``beyond`` (i1 - i0,))."""
     n, d = position.shape
     # a frame row is (1, 2) (the tangent), (2, 2) (a 2D frame taken over with ``own``:
     # the normal row is not read) or (1, 4) (a quaternion)
@@ -140,26 +146,28 @@ def _near_rows(position, frame, speed, curvature, dt, i0, i1):
     length = speed[0] * dt
     m = i1 - i0
     if d == 3:
-        return _loop(pos, fr, curv, spd, length, dt, m, 3, 4)
+        return _loop(pos, fr, curv, spd, length, dt, m, 3, 4, beyond)
     if fs == 2:
-        return _loop(pos, fr, curv, spd, length, dt, m, 2, 2)
-    return _loop(pos, fr, curv, spd, length, dt, m, 2, 4)
+        return _loop(pos, fr, curv, spd, length, dt, m, 2, 2, beyond)
+    return _loop(pos, fr, curv, spd, length, dt, m, 2, 4, beyond)
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
-def _far_rows(position, frame, speed, curvature, dt, i0, i1):
-    """The rows ``i0 <= i < i1`` beyond the series' limit, with the library's sine (half
-    the smallest subnormal angle is 0: its sinc is 1, not 0 / 0)."""
+def _far_rows(position, frame, speed, curvature, dt, i0, beyond):
+    """The rows ``i0 + t`` marked ``beyond[t]``, past the series' limit, with the library's
+    sine (half the smallest subnormal angle is 0: its sinc is 1, not 0 / 0). Reading the
+    marks, not the curvatures again: with turning noise nearly every chunk has such a row
+    (10^6 agents, 2D: 0.9 ms a step for a second pass over the curvatures)."""
     n, d = position.shape
     sp = 1 if speed.shape[0] == n else 0
-    for i in range(i0, i1):
+    for t in range(beyond.shape[0]):
+        if not beyond[t]:
+            continue  # stepped by _near_rows
+        i = i0 + t
         length = speed[i * sp] * dt
         u = curvature[i, 0]
         v = curvature[i, 1] if d == 3 else 0.0
-        ha = _half(u, v, length, d)
-        if abs(ha) <= SERIES_LIMIT:
-            continue  # stepped by _near_rows
-        sh, ch, half = half_angle(ha)
+        sh, ch, half = half_angle(_half(u, v, length, d))
         if d == 2:
             (position[i, 0], position[i, 1], frame[i, 0, 0], frame[i, 0, 1]) = _step_2d(
                 position[i, 0], position[i, 1], frame[i, 0, 0], frame[i, 0, 1], u, length,
@@ -190,5 +198,6 @@ def exact_step_inplace(position, frame, speed, curvature, dt, nchunk):
     for chunk in nb.prange(nchunk):
         i0 = min(n, chunk * per)
         i1 = min(n, i0 + per)
-        if _near_rows(position, frame, speed, curvature, dt, i0, i1):
-            _far_rows(position, frame, speed, curvature, dt, i0, i1)
+        beyond = np.empty(i1 - i0, dtype=np.uint8)
+        if _near_rows(position, frame, speed, curvature, dt, i0, i1, beyond):
+            _far_rows(position, frame, speed, curvature, dt, i0, beyond)
