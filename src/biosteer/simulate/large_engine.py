@@ -334,7 +334,7 @@ class LargeTVA:
             spec.margin, self.curvature, keep, rows, chosen, theta, fallback, defined, extra,
             normals, self._sigma, gk.n_chunks(n))
         sums = chunks.sum(axis=0)  # and the farthest stray from ref, measured on this state
-        strays.measured(self.steps_done, float(chunks[:, 9].max()))
+        strays.measured(self.steps_done, float(chunks[:, lk.N_SUMS - 1].max()))
         # rescues are the visible part of lists running out: rebuild at n/256 in one step or
         # n/8 since the last rebuild (measured against n/32, n/2 and n/1024, n/32 on 10^6
         # agents, 2D/3D, uniform/clusters, 200 steps: see the commit that set them)

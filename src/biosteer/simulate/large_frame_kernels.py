@@ -97,13 +97,6 @@ def normals(quat, i):
 
 
 @nb.njit(cache=True, inline="always")
-def turn(quat, i, ch, py, pz):
-    """Slot ``i``'s quaternion turned by ``turned_of``, in place."""
-    quat[i, 0, 0], quat[i, 0, 1], quat[i, 0, 2], quat[i, 0, 3] = turned_of(
-        quat[i, 0, 0], quat[i, 0, 1], quat[i, 0, 2], quat[i, 0, 3], ch, py, pz)
-
-
-@nb.njit(cache=True, inline="always")
 def write_frame(frame, s, out, a):
     """Slot ``s``'s whole frame (rows x, y[, z]) into ``out[a]``, (2, 2) or (3, 3): in 2D
     ``frame`` holds the tangent and the normal is ``(-x1, x0)``, in 3D the quaternion."""
