@@ -3,13 +3,15 @@ large engine follows the noisy exact engine."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from biosteer.geometry import AgentState, random_frames
 from biosteer.laws.tva import TVAParams, make_tva
 from biosteer.simulate import large_noise, simulate
-from biosteer.simulate.large import run_large_tva
+from biosteer.simulate.large import LargeTVA, run_large_tva
 from biosteer.simulate.large_noise import TurningNormals, turning_normals
 from biosteer.simulate.noise import NOISE_STREAM, with_turning_noise
 
@@ -57,3 +59,28 @@ def test_noisy_large_engine_agrees_with_simulate(d: int, n: int) -> None:
     np.testing.assert_array_equal(out["neighbours"].values, ref["neighbours"].values)
     quiet = run_large_tva(initial, params, dt=0.04, steps=steps, record_every=steps // 4)
     assert np.abs(quiet["curvature"].values - out["curvature"].values).max() > 1e-3
+
+
+def test_turning_rates_and_chosen_are_the_steps_own() -> None:
+    # what engines built on LargeTVA read of it: the step's normals, their scale, the K nearest
+    n, d, dt = 25_000, 2, 0.04
+    rng = np.random.default_rng(4)
+    initial = AgentState(rng.uniform(0, 3.0 * (n / 60) ** 0.5, (n, d)), random_frames(n, d, rng),
+                         np.full(n, 0.08))
+    engine = LargeTVA(initial, TVAParams(k=4), dt, noise=0.2, seed=7)
+    for _ in range(3):
+        engine.step()
+    with pytest.raises(RuntimeError, match="chosen: call compute_controls"):
+        _ = engine.chosen
+    engine.compute_controls(keep=True)
+    step = round(engine.time / dt)
+    normals = numpy_normals(7, step, (n, d - 1))
+    slots = np.arange(0, n, 97)
+    rates = engine.turning_rates(slots)
+    assert rates is not None
+    np.testing.assert_array_equal(rates, math.sqrt(2 * 0.2 / dt) * normals[engine.ids[slots]])
+    _, controls = engine.snapshot(groups=False)
+    np.testing.assert_array_equal(engine.ids[engine.chosen],
+                                  controls.diagnostics["neighbours"].values[engine.ids, :4])
+    assert engine.kernel_speed.shape == (1,)
+    assert LargeTVA(initial, TVAParams(k=4), dt).turning_rates(slots) is None

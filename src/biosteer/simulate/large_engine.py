@@ -78,7 +78,9 @@ class LargeTVA:
     in 2D (the tangent; the normal is (-x1, x0)) or (n, 1, 4) in 3D (the unit quaternion,
     see ``biosteer.simulate.large_frame_kernels``: 32 B per agent instead of 72; the rows
     agree with ``simulate``'s to round-off, no longer bit for bit); ``frames`` gives whole
-    frames; ``speed`` (n,).
+    frames; ``speed`` (n,). With noise, ``turning_normals`` (n, d - 1) holds the standard
+    normals the last ``compute_controls`` used, in slot order ((0, d - 1) without noise), and
+    ``turning_sigma`` (rad/s) their scale.
     """
 
     def __init__(self, initial: AgentState, params: TVAParams, dt: float, speed: object = None,
@@ -144,9 +146,9 @@ class LargeTVA:
         self.rebuilds = 0
         self._diag: dict[str, Any] = {}
         self.noise, self.seed = float(noise), int(seed)
-        self._sigma = math.sqrt(2.0 * self.noise / self.dt)
+        self.turning_sigma = math.sqrt(2.0 * self.noise / self.dt)
         self._normals: Any = None
-        self._slot_normals = np.empty((0, self.dim - 1))
+        self.turning_normals = np.empty((0, self.dim - 1))
 
     @property
     def time(self) -> float:
@@ -161,6 +163,31 @@ class LargeTVA:
             return self._speed
         common: FloatArray = np.broadcast_to(self._speed, (self.n,))
         return common
+
+    @property
+    def kernel_speed(self) -> FloatArray:
+        """(n,) float, m/s, slot order, or (1,) when all agents share one speed: as the
+        kernels read it (for engines built on this one, e.g. ``LargeISM``)."""
+        return self._speed
+
+    @property
+    def chosen(self) -> IntArray:
+        """(n, K) int: the K nearest slots of every slot, by (distance, id), from the last
+        ``compute_controls(keep=True)`` of the whole flock."""
+        if not self._diag or self._diag["agents"] is not None:
+            raise RuntimeError("chosen: call compute_controls(keep=True) on the whole flock")
+        chosen: IntArray = self._diag["chosen"]
+        return chosen
+
+    def turning_rates(self, slots: Any = None) -> FloatArray | None:
+        """(n, d - 1) (or ``slots``' rows) rad/s: the turning noise the last
+        ``compute_controls`` added to the curvature, ``sigma`` times the step's normals;
+        None without turning noise."""
+        if self.noise <= 0:
+            return None
+        normals = self.turning_normals if slots is None else self.turning_normals[slots]
+        rates: FloatArray = self.turning_sigma * normals
+        return rates
 
     def frames(self, slots: Any = None) -> FloatArray:
         """(n, d, d) float, rows x, y[, z], of every slot (or of ``slots``): in 2D the
@@ -320,8 +347,8 @@ class LargeTVA:
                 from biosteer.simulate.large_noise import TurningNormals
 
                 self._normals = TurningNormals(self.seed, (n, d - 1), 4 * gk.n_threads())
-                self._slot_normals = np.empty((n, d - 1))
-            normals = self._slot_normals
+                self.turning_normals = np.empty((n, d - 1))
+            normals = self.turning_normals
             lay.gather_rows(self._normals.draw(round(self.time / self.dt)), self.ids, normals)
         spec = grid.spec
         chunks = lk.tva_controls(
@@ -332,7 +359,7 @@ class LargeTVA:
             k, float(self.params.mu), float(self.params.fallback_tol), grid.cell_start,
             grid.cell_items, grid.cell_key, grid.table, spec.origin, spec.dims, spec.inv_h,
             spec.margin, self.curvature, keep, rows, chosen, theta, fallback, defined, extra,
-            normals, self._sigma, gk.n_chunks(n))
+            normals, self.turning_sigma, gk.n_chunks(n))
         sums = chunks.sum(axis=0)  # and the farthest stray from ref, measured on this state
         strays.measured(self.steps_done, float(chunks[:, lk.N_SUMS - 1].max()))
         # rescues are the visible part of lists running out: rebuild at n/256 in one step or

@@ -23,7 +23,7 @@ from biosteer.geometry.state import AgentState
 from biosteer.laws.base import Controls
 from biosteer.laws.informed import INFORMED_DIAGNOSTIC, InformedSpec, _turned
 from biosteer.simulate.large_engine import LargeTVA
-from biosteer.simulate.large_ism import LargeISM, turning_rates
+from biosteer.simulate.large_ism import LargeISM
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -102,7 +102,7 @@ class LargeInformed:
             speed = tva.speed[slots]
             pull = spec.gain * np.einsum("ijk,ik->ij", frame[:, 1:], g)
             pull = pull / speed[:, None]
-            rates = turning_rates(tva, slots)
+            rates = tva.turning_rates(slots)
             if spec.mode == "drive":
                 rows = pull if rates is None else pull + rates / speed[:, None]
             else:

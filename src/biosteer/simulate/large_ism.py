@@ -160,12 +160,12 @@ class LargeISM:
             kicks = self._slot_kicks
             with kernel_threads(n):
                 lay.gather_rows(self._kicks.draw(round(self.time / self.dt)), tva.ids, kicks)
-        turning = tva._slot_normals if tva.noise > 0 else np.empty((0, d - 1))
+        turning = tva.turning_normals
         with kernel_threads(n):
             contrast = ik.ism_controls(
-                tva.frame, tva._speed, tva._diag["chosen"], self.spin, kicks, self._kick,
+                tva.frame, tva.kernel_speed, tva.chosen, self.spin, kicks, self._kick,
                 float(p.coupling), self._decay, self._phi, self._psi, self.dt,
-                float(p.inertia), turning, tva._sigma, tva.curvature, self._held,
+                float(p.inertia), turning, tva.turning_sigma, tva.curvature, self._held,
                 self._theta, gk.n_chunks(n)).sum()
         self._summary = {"flock_contrast": float(contrast),
                          "polarization": inner["polarization"],
@@ -222,17 +222,8 @@ class LargeISM:
         spin = np.empty_like(self._held)
         theta = np.empty(n)
         with kernel_threads(n):
-            ik.scatter_ism(tva.ids, tva.position, tva.frame, tva._speed, tva.curvature,
-                           tva._diag["chosen"], self._held, self._theta, position, frame,
+            ik.scatter_ism(tva.ids, tva.position, tva.frame, tva.kernel_speed, tva.curvature,
+                           tva.chosen, self._held, self._theta, position, frame,
                            speed, curvature, neighbours, spin, theta)
         return AgentState(position, frame, speed, self.time), curvature, neighbours, spin, theta
 
-
-def turning_rates(engine: LargeTVA, slots: Any) -> FloatArray | None:
-    """(m, d - 1) rad/s: the turning noise ``engine`` added to the curvature of ``slots`` in
-    its last ``compute_controls`` (``sigma`` times the step's normals), or None without
-    turning noise."""
-    if engine.noise <= 0:
-        return None
-    rates: FloatArray = engine._sigma * engine._slot_normals[slots]
-    return rates
