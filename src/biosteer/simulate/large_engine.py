@@ -179,6 +179,22 @@ class LargeTVA:
         chosen: IntArray = self._diag["chosen"]
         return chosen
 
+    def draw_turning_normals(self, step: int) -> FloatArray:
+        """The turning noise's standard normals of step ``step`` into ``turning_normals``, in
+        slot order (``compute_controls`` draws its step's; with noise only)."""
+        from biosteer.neighbours import grid_kernels as gk
+        from biosteer.simulate import large_layout_kernels as lay
+
+        n, d = self.n, self.dim
+        if self._normals is None:
+            from biosteer.simulate.large_noise import TurningNormals
+
+            self._normals = TurningNormals(self.seed, (n, d - 1), 4 * gk.n_threads())
+            self.turning_normals = np.empty((n, d - 1))
+        with kernel_threads(n):
+            lay.gather_rows(self._normals.draw(step), self.ids, self.turning_normals)
+        return self.turning_normals
+
     def turning_rates(self, slots: Any = None) -> FloatArray | None:
         """(n, d - 1) (or ``slots``' rows) rad/s: the turning noise the last
         ``compute_controls`` added to the curvature, ``sigma`` times the step's normals;
@@ -312,7 +328,6 @@ class LargeTVA:
                           ) -> dict[str, float]:
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_kernels as lk
-        from biosteer.simulate import large_layout_kernels as lay
 
         n, d = self.n, self.dim
         k = self.params.k_at(self.time)
@@ -343,13 +358,7 @@ class LargeTVA:
         slop = strays.slop()
         normals = np.empty((0, d - 1))
         if self.noise > 0:
-            if self._normals is None:
-                from biosteer.simulate.large_noise import TurningNormals
-
-                self._normals = TurningNormals(self.seed, (n, d - 1), 4 * gk.n_threads())
-                self.turning_normals = np.empty((n, d - 1))
-            normals = self.turning_normals
-            lay.gather_rows(self._normals.draw(round(self.time / self.dt)), self.ids, normals)
+            normals = self.draw_turning_normals(round(self.time / self.dt))
         spec = grid.spec
         chunks = lk.tva_controls(
             self.position, self.frame, self._speed, self.ids, self.store.lists,
