@@ -22,9 +22,11 @@ are counted as a clustered flock's are; ``cpu ns`` the CPU
 time of all threads (robust when other work shares the cores; on an idle 2-core machine wall is
 about half of it); ``1st step`` is the cold first step (lists built from scratch); ``rebuilds``
 counts list rebuilds during the timed steps. The flock: n agents uniform in a square / cube of
-density 1 per m^2 / m^3 (``clusters``: 20 Gaussian clusters), random headings, 0.06 m/s, mu = 1/s,
-dt = 0.04 s. The reference step is ``knn`` (cKDTree, all cores) for K + 1 neighbours, Algorithm 1's
-mean direction, the TVA curvature and ``exact_step`` in numpy. ``groups ns`` is the labelling of the
+density 1 per m^2 / m^3 (``clusters``: 20 Gaussian clusters; ``mixed``: 20 whose widths are
+log-uniform over two decades about those, densities over four (2D) and six (3D)), random
+headings, 0.06 m/s, mu = 1/s, dt = 0.04 s. The reference step is ``knn`` (cKDTree, all cores)
+for K + 1 neighbours, Algorithm 1's mean direction, the TVA curvature and ``exact_step`` in
+numpy. ``groups ns`` is the labelling of the
 communication groups of one recorded step (union-find over the K-NN edges) per agent; ``noise``
 the extra cost of a step with ``[noise] rotational_diffusion`` (blocks of 5 steps with and without
 noise interleaved: the ratio of the sums, and the median of each noisy block over the quiet one
@@ -33,7 +35,8 @@ numpy's stream with its re-order into the engine's slot order alone, each timed 
 step, over the quiet step's median); ``load`` the 1-minute
 load average at the end of the case. ``--all`` runs n = 10^6, K = 7 in 2D and 3D, uniform and
 clustered, then the README's million-agent command (wall time, kernels cached) and the 10^8 case,
-and prints each figure beside its target.
+and prints each figure beside its target; the mixed flocks' steps are timed alone (``run_steps``:
+their other figures would take too long).
 This is a benchmark, not a test: it prints figures and asserts nothing.
 """
 
@@ -58,9 +61,12 @@ def make_flock(n: int, d: int, layout: str, seed: int = 0):  # type: ignore[no-u
 
     rng = np.random.default_rng(seed)
     side = n ** (1.0 / d)
-    if layout == "clusters":
+    if layout in ("clusters", "mixed"):
         centres = rng.uniform(0, side, (20, d))
-        position = centres[rng.integers(0, 20, n)] + rng.normal(size=(n, d)) * side / 40
+        # mixed: the clusters' widths log-uniform over two decades about the clusters' one
+        width = side / 40 * (10 ** rng.uniform(-1, 1, 20) if layout == "mixed" else np.ones(20))
+        label = rng.integers(0, 20, n)
+        position = centres[label] + rng.normal(size=(n, d)) * width[label, None]
     else:
         position = rng.uniform(0, side, (n, d))
     return AgentState(position, random_frames(n, d, rng), np.full(n, 0.06))
@@ -238,13 +244,39 @@ def run_huge(n: int, steps: int, decimate: int) -> dict:
             "load": os.getloadavg()[0]}
 
 
-def run_subprocess_case(n: int, d: int, k: int, layout: str, threads: int | None = None
-                        ) -> dict | None:
+def run_steps(n: int, d: int, k: int, layout: str, steps: int) -> dict:
+    """The engine's steps alone (the first, cold one apart), for flocks whose other figures
+    would take too long to measure (mixed densities): which search built the lists too."""
+    from biosteer.laws.tva import TVAParams
+    from biosteer.simulate.large import LargeTVA, prepare_kernels
+
+    prepare_kernels(d)
+    engine = LargeTVA(make_flock(n, d, layout), TVAParams(k=k, mu=1.0), 0.04)
+    t0 = time.perf_counter()
+    engine.step()
+    t_first = time.perf_counter() - t0
+    engine.rebuilds = 0
+    search = engine._search
+    on_tree = search.tree_runs
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        engine.step()
+    t_engine = (time.perf_counter() - t0) / steps
+    return {"n": n, "d": d, "k": k, "layout": layout, "steps": steps,
+            "engine_ns": t_engine / n * 1e9, "first_step_ns": t_first / n * 1e9,
+            "rebuilds": engine.rebuilds, "tree_rebuilds": search.tree_runs - on_tree,
+            "grid_rebuild_ns": search.grid_ns, "tree_rebuild_ns": search.tree_ns,
+            "load": os.getloadavg()[0]}
+
+
+def run_subprocess_case(n: int, d: int, k: int, layout: str, threads: int | None = None,
+                        steps_only: bool = False) -> dict | None:
     env = dict(os.environ)
     if threads is not None:
         env["NUMBA_NUM_THREADS"] = str(threads)
     out = subprocess.run([sys.executable, __file__, "--layout", layout, "--case", str(n), str(d),
-                          str(k)], capture_output=True, text=True, check=False, env=env)
+                          str(k)] + (["--steps-only"] if steps_only else []),
+                         capture_output=True, text=True, check=False, env=env)
     if out.returncode != 0:
         print(f"{n:>9} {d:>2} {k:>2} {layout} failed: {out.stderr.strip()[-300:]}", flush=True)
         return None
@@ -295,6 +327,16 @@ def run_all() -> None:
                       f"noise {r['noise_rebuilds'][0]} / {r['noise_rebuilds'][1]}), rebuilds "
                       f"{r['rebuilds']}; over {r['long_steps']} steps {r['long_ns']:.1f} ns "
                       f"({r['long_rebuilds']} rebuilds), load {r['load']:.2f}", flush=True)
+    # clusters of very different densities (widths over two decades): the steps only
+    for d in (2, 3):
+        r = run_subprocess_case(1_000_000, d, 7, "mixed", steps_only=True)
+        if r is not None:
+            cases["mixed", d] = r
+            print(f"   mixed d={d}: {r['engine_ns']:.1f} ns per agent-step over {r['steps']} "
+                  f"steps, first step {r['first_step_ns']:.0f} ns, {r['rebuilds']} rebuilds "
+                  f"({r['tree_rebuilds']} on the KD-tree; grid {r['grid_rebuild_ns']:.0f} ns "
+                  f"per agent, tree {r['tree_rebuild_ns']:.0f}), load {r['load']:.2f}",
+                  flush=True)
     # how the step scales with threads: the same cases on one thread
     for d in (2, 3):
         one = run_subprocess_case(1_000_000, d, 7, "uniform", threads=1)
@@ -340,6 +382,9 @@ def run_all() -> None:
             ".2f", 1.3)
         add(f"{d}D   (over {LONG_STEPS} steps)", c["long_ns"] / u["long_ns"] if u and c else None,
             ".2f", 1.3)
+        x = cases.get(("mixed", d))
+        add(f"{d}D mixed densities / uniform", x["engine_ns"] / u["engine_ns"] if u and x else None,
+            ".1f", 1.3)
         add(f"{d}D noise overhead %", 100 * u["noise_overhead"] if u else None, ".1f", 15)
         add(f"{d}D   (paired blocks' median)",
             100 * u["noise_overhead_paired"] if u else None, ".1f", 15)
@@ -360,9 +405,11 @@ def run_all() -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="n = 1e3 and 1e4 only")
-    parser.add_argument("--layout", choices=("uniform", "clusters"), default="uniform")
+    parser.add_argument("--layout", choices=("uniform", "clusters", "mixed"), default="uniform")
     parser.add_argument("--case", nargs=3, type=int, metavar=("N", "D", "K"),
                         help="run one case in this process and print it as JSON")
+    parser.add_argument("--steps-only", action="store_true",
+                        help="with --case: the engine's steps only (see run_steps)")
     parser.add_argument("--huge", type=float, metavar="N",
                         help="the streaming case: N agents (e.g. 1e8), 2D, K = 7, 10 steps")
     parser.add_argument("--sizes", type=float, nargs="+", metavar="N",
@@ -371,13 +418,16 @@ def main() -> None:
     parser.add_argument("--with-huge", type=float, metavar="N",
                         help="after the table, the streaming case of N agents (see --huge)")
     parser.add_argument("--all", action="store_true",
-                        help="every figure of issue 14 beside its target (about 15 minutes)")
+                        help="every figure of issue 14 beside its target (about 20 minutes)")
     args = parser.parse_args()
     if args.all:
         run_all()
         return
     if args.huge:
         print(json.dumps(run_huge(int(args.huge), 10, 1000)))
+        return
+    if args.case and args.steps_only:
+        print(json.dumps(run_steps(*args.case, args.layout, 50)))
         return
     if args.case:
         n, d, k = args.case

@@ -454,12 +454,13 @@ for k in (1, 3, 7, 12):
     n = 25_000
     flock = AgentState(rng.uniform(0, n ** (1 / d), (n, d)), random_frames(n, d, rng),
                        np.full(n, 0.05))
-    engine = LargeTVA(flock, TVAParams(k=k), 0.04, noise=0.1, seed=1)
-    engine.step()
-    engine._rebuild(k)
-    engine.compute_controls(keep=True)
-    engine.snapshot()
-    engine.advance()
+    for search in ("auto", "tree"):
+        engine = LargeTVA(flock, TVAParams(k=k), 0.04, noise=0.1, seed=1, list_search=search)
+        engine.step()
+        engine._rebuild(k)
+        engine.compute_controls(keep=True)
+        engine.snapshot()
+        engine.advance()
 after = versions()
 print({name: (before.get(name, 0), count) for name, count in after.items()
        if count != before.get(name, 0)})

@@ -50,23 +50,33 @@ def knn(position: FloatArray, k: int, workers: int = 1) -> tuple[IntArray, Float
     check_k(k, n)
     if not np.all(np.isfinite(pos)):
         raise ValueError("position: every coordinate must be finite")
-    tree = cKDTree(pos)
+    return knn_rows(cKDTree(pos), pos, np.arange(n), k, workers)
+
+
+def knn_rows(tree: cKDTree, pos: FloatArray, rows: IntArray, k: int,
+             workers: int = 1) -> tuple[IntArray, FloatArray]:
+    """``knn``'s answer for the agents ``rows`` only, from ``tree``, the KD-tree of all of
+    ``pos`` (n, d) (finite, ``1 <= k <= n - 1``): a large flock's rows in blocks, so that
+    only a block's candidates are held at a time."""
+    n = pos.shape[0]
+    rows = np.asarray(rows, dtype=np.int64)
     # one spare beyond self + k, so that a tie at the boundary is visible
     m = min(k + 2, n)
-    dist, idx = tree.query(pos, k=m, workers=workers)
-    dist = np.asarray(dist, dtype=float).reshape(n, m)
-    idx = np.asarray(idx, dtype=np.int64).reshape(n, m)
-    out_idx = np.empty((n, k), dtype=np.int64)
-    out_dist = np.empty((n, k))
+    dist, idx = tree.query(pos[rows], k=m, workers=workers)
+    dist = np.asarray(dist, dtype=float).reshape(rows.size, m)
+    idx = np.asarray(idx, dtype=np.int64).reshape(rows.size, m)
+    out_idx = np.empty((rows.size, k), dtype=np.int64)
+    out_dist = np.empty((rows.size, k))
     # rows whose k-th other neighbour ties with the last one returned may hide tied agents
-    _select(idx, dist, k, out_idx, out_dist, np.arange(n))
+    _select(idx, dist, k, out_idx, out_dist, rows)
     if m < n:
         kth = out_dist[:, -1]
         suspicious = np.nonzero(dist[:, -1] <= kth)[0]
-        for i in suspicious:
-            ball = np.asarray(tree.query_ball_point(pos[i], kth[i] * (1 + 1e-12) + 1e-300))
+        for r in suspicious:
+            i = rows[r]
+            ball = np.asarray(tree.query_ball_point(pos[i], kth[r] * (1 + 1e-12) + 1e-300))
             d_ball = np.linalg.norm(pos[ball] - pos[i], axis=1)
-            _select(ball[None, :], d_ball[None, :], k, out_idx[i : i + 1], out_dist[i : i + 1],
+            _select(ball[None, :], d_ball[None, :], k, out_idx[r : r + 1], out_dist[r : r + 1],
                     np.array([i]))
     return out_idx, out_dist
 

@@ -80,7 +80,8 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     from biosteer.simulate import large_list_kernels as ll
     from biosteer.simulate import large_step_kernels as sk
 
-    kernels = [lk.tva_controls, lk.build_lists, sk.exact_step_inplace, lk.scatter_snapshot,
+    kernels = [lk.tva_controls, lk.build_lists, lk.store_lists, sk.exact_step_inplace,
+               lk.scatter_snapshot,
                lay.permute_columns, lay.permute_rows, lay.permute_rows_near, lay.reach_of,
                ll.renumber, ll.spill_lists, lay.centred,
                fk.to_frames, ek.bounding_box]
@@ -123,6 +124,11 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
             lay.permute_columns(small, order, small[:, 0].copy())
         lay.permute_rows(small, order, np.empty(2, dtype=np.bool_))
         lay.permute_near(small, order, 0, 1)
+    # lists from the KD-tree (mixed densities, see large_tree): as offsets, then as slots
+    tree = LargeTVA(flock, TVAParams(k=3), 0.04, list_size=17, list_search="tree")
+    tree.step()
+    tree.store.span, tree.store.share = 1, 1.0
+    tree._rebuild(3)
     if ism:
         spins = LargeISM(flock, ISMParams(k=3, temperature=0.1 if noise else 0.0), 0.04)
         spins.compute_controls()
@@ -150,6 +156,7 @@ def run_large_tva(
     seed: int = 0,
     informed: Sequence[InformedSpec] = (),
     own: bool = False,
+    list_search: str = "auto",
 ) -> xr.Dataset:
     """Run TVA on a large flock; the fast counterpart of ``simulate(make_tva(params), ...)``.
 
@@ -169,6 +176,7 @@ def run_large_tva(
     informed : ``[[informed]]`` tables: their agents (chosen at ``initial`` with ``seed``)
         steer as ``biosteer.laws.informed.with_informed`` makes them.
     own : bool, the engine takes over (and overwrites) ``initial``'s arrays, see ``LargeTVA``.
+    list_search : what searches the lists at a rebuild, see ``LargeTVA``.
     A recorder with a ``select_agents(n)`` method (``ZarrRecorder``) gets snapshots of the
     agents it keeps only.
 
@@ -181,7 +189,7 @@ def run_large_tva(
     _check_steps(steps, record_every)
     chosen = [choose_agents(s, initial, seed) for s in informed]
     engine: Any = LargeTVA(initial, params, dt, speed, list_size=list_size, noise=noise,
-                           seed=seed, own=own)
+                           seed=seed, own=own, list_search=list_search)
     if informed:
         engine = LargeInformed(engine, informed, chosen)
     return drive_large(engine, steps=steps, record_every=record_every, recorder=recorder,

@@ -8,6 +8,7 @@ give every agent its exact K nearest neighbours, and steps them with the numba k
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import replace
 from typing import Any
 
@@ -18,10 +19,11 @@ from biosteer.geometry.state import AgentState
 from biosteer.laws.base import Controls, Diagnostic
 from biosteer.laws.tva import TVAParams, group_diagnostics, tva_diagnostics
 from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid
-from biosteer.neighbours.knn import check_k, knn
+from biosteer.neighbours.knn import check_k
 from biosteer.neighbours.numba_cache import kernel_threads
 from biosteer.simulate.large_lists import CandidateLists
 from biosteer.simulate.large_strays import Strays
+from biosteer.simulate.large_tree import SearchChoice, TreeSearch, grid_row_ns, nearest_slots
 from biosteer.simulate.speed import ConstantSpeed, SpeedFn, as_speed_fn
 
 FloatArray = NDArray[np.float64]
@@ -70,6 +72,8 @@ class LargeTVA:
         ``biosteer.simulate.noise.with_turning_noise`` draws it (keyed on ``seed`` and the
         step ``round(t / dt)``; the same numbers, see ``biosteer.simulate.large_noise``).
     seed : int, the run's seed (for the noise).
+    list_search : ``"auto"`` (measured), ``"grid"`` or ``"tree"``: what searches the lists at
+        a rebuild (see ``biosteer.simulate.large_tree``; the lists are the same).
     own : bool, take over ``initial``'s arrays (float64, contiguous) instead of copying them:
         they are then overwritten, and a huge flock is not held twice (in 3D the frames are
         not: they are held as quaternions).
@@ -85,7 +89,8 @@ class LargeTVA:
 
     def __init__(self, initial: AgentState, params: TVAParams, dt: float, speed: object = None,
                  *, list_size: int | None = None, cell_scale: float | None = None,
-                 noise: float = 0.0, seed: int = 0, own: bool = False) -> None:
+                 noise: float = 0.0, seed: int = 0, own: bool = False,
+                 list_search: str = "auto") -> None:
         if not dt > 0:
             raise ValueError(f"dt: must be > 0, got {dt}")
         if not noise >= 0:
@@ -97,12 +102,11 @@ class LargeTVA:
         if cell_scale is None:
             cell_scale = CELL_SCALE if initial.dim == 2 else CELL_SCALE_3D
         self.params, self.dt, self.cell_scale = params, float(dt), float(cell_scale)
-        self.list_size = list_size
+        self.list_size, self._search = list_size, SearchChoice(list_search)
         self.n, self.dim = n, initial.dim
         self._speed_fn: SpeedFn | None = None if speed is None else as_speed_fn(speed, n, dt)
         self._vmax: float | None = None
-        self.t0 = float(initial.time)
-        self.steps_done = 0
+        self.t0, self.steps_done = float(initial.time), 0
         def take(values: Any) -> FloatArray:
             array = np.ascontiguousarray(values, dtype=np.float64)
             return array if own and array is values else array.copy()
@@ -135,15 +139,12 @@ class LargeTVA:
         self._consecutive: Any = np.empty(0, dtype=self.ids.dtype)
         self.k = params.k_at(self.time)
         self.store = CandidateLists()
-        self.bound = np.empty((0, 2), dtype=np.float32)
-        self.tier = 1
+        self.bound, self.tier = np.empty((0, 2), dtype=np.float32), 1
         self.expire = np.empty(0, dtype=np.float32)
         self.strays = Strays(self.dim)
         self._grid: Grid | None = None
-        self._kd_tree = False
-        self._rebuild_due = True
-        self._rescued = 0.0
-        self.rebuilds = 0
+        self._kd_tree = False  # the KD-tree mode (crowded flocks), not large_tree's rebuilds
+        self._rebuild_due, self._rescued, self.rebuilds = True, 0.0, 0
         self._diag: dict[str, Any] = {}
         self.noise, self.seed = float(noise), int(seed)
         self.turning_sigma = math.sqrt(2.0 * self.noise / self.dt)
@@ -185,13 +186,13 @@ class LargeTVA:
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_layout_kernels as lay
 
-        n, d = self.n, self.dim
+        shape = (self.n, self.dim - 1)
         if self._normals is None:
             from biosteer.simulate.large_noise import TurningNormals
 
-            self._normals = TurningNormals(self.seed, (n, d - 1), 4 * gk.n_threads())
-            self.turning_normals = np.empty((n, d - 1))
-        with kernel_threads(n):
+            self._normals = TurningNormals(self.seed, shape, 4 * gk.n_threads())
+            self.turning_normals = np.empty(shape)
+        with kernel_threads(self.n):
             lay.gather_rows(self._normals.draw(step), self.ids, self.turning_normals)
         return self.turning_normals
 
@@ -276,39 +277,41 @@ class LargeTVA:
             store.allocate(n, m)
         self.bound = np.empty((0, 2), dtype=np.float32)  # freed before its successor
         self.bound = np.empty((n, 2), dtype=np.float32)
-        self.tier = self._tier(k, m)
-        spec = grid.spec
+        self.tier, spec = self._tier(k, m), grid.spec
         # the promises are rebuilt below: their memory marks each row's seed (see build_lists)
-        if self.expire.shape[0] != n:
-            self.expire = np.empty(n, dtype=np.float32)
+        self.expire = self.expire if self.expire.shape[0] == n else np.empty(n, np.float32)
+        started = time.perf_counter()
+        tree = m < n - 1 and self._search.tree_next(
+            grid.sparse, lambda: grid_row_ns(grid, self.position, self.ids, m))
+        search = TreeSearch(self.position, self.ids) if tree else None
         while True:
-            marks = n < 2**31
-            stamp = self.expire.view(np.int32) if marks else np.empty(0, dtype=np.int32)
-            stamp.fill(-1)
-            marked = lk.build_lists(
-                self.position, self.ids, grid.cell_start, grid.cell_items, grid.cell_key,
-                grid.table, spec.origin, spec.dims, spec.inv_h, spec.margin, same, store.lists,
-                store.spill, store.spilled, store.rel, store.span, self.tier, self.bound, stamp,
-                gk.n_chunks(n))
+            if search is not None:
+                marked = search.store(store.lists, store.rel, store.span, self.tier, self.bound,
+                                      gk.n_chunks(n))
+            else:
+                stamp = self.expire.view(np.int32) if n < 2**31 else np.empty(0, np.int32)
+                stamp.fill(-1)
+                marked = lk.build_lists(
+                    self.position, self.ids, grid.cell_start, grid.cell_items, grid.cell_key,
+                    grid.table, spec.origin, spec.dims, spec.inv_h, spec.margin, same,
+                    store.lists, store.spill, store.spilled, store.rel, store.span, self.tier,
+                    self.bound, stamp, gk.n_chunks(n))
             # the rows whose offsets do not fit are kept whole; too many: slots, cold
-            if store.store_marked(int(marked), self.position, self.ids, grid):
+            if store.store_marked(int(marked), self.position, self.ids, grid,
+                                  search and search.slots):
                 break
             same = False
+        self._search.measured(tree, (time.perf_counter() - started) / n * 1e9)
         self.strays.rebase(self.position)
         self.expire.fill(0.0)
-        self._rebuild_due = False
-        self._rescued = 0.0
+        self._rebuild_due, self._rescued = False, 0.0
         self.rebuilds += 1
 
     def _kd_tree_lists(self, k: int) -> None:
         """Lists of the K + 1 nearest from the reference KD-tree search (crowded flocks)."""
-        n, ids = self.n, self.ids
-        position = np.empty_like(self.position)
-        position[ids] = self.position
-        index, _ = knn(position, min(k + 1, n - 1), workers=-1)
-        self.store.hold_slots(np.ascontiguousarray(self._slots_of(index[ids])))
+        self.store.hold_slots(nearest_slots(self.position, self.ids, min(k + 1, self.n - 1)))
         self.tier = self.store.lists.shape[1]
-        self.bound = np.full((n, 2), np.inf, dtype=np.float32)
+        self.bound = np.full((self.n, 2), np.inf, dtype=np.float32)
         self.expire = np.empty(0, dtype=np.float32)
         self.strays.clear()
 

@@ -53,7 +53,7 @@ def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, 
     Returns the number of rows marked for spilling (an offset beyond ``span``); their
     lists are for ``large_list_kernels.spill_lists`` to store.
     """
-    n, d = position.shape
+    n = position.shape[0]
     m = lists.shape[1]
     everyone = m >= n - 1
     # cells of consecutive slots on a dense grid, and marks: the ball search
@@ -79,17 +79,47 @@ def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, 
             knn_ball_rows(i0, i1, found, position, ids, cell_start, cell_items, cell_key,
                           table, origin, dims, inv_h, margin, stamp)
         for i in range(i0, i1):
-            if not encode(lists, rel, span, i, found, i - i0):
+            if not _store_row(position, found, i - i0, i, lists, rel, span, tier, bound,
+                              everyone):
                 marked[ch] += 1
-            for col in range(2):
-                j = found[i - i0, tier - 1] if col == 0 else found[i - i0, m - 1]
-                d2 = 0.0
-                for a in range(d):
-                    dx = position[i, a] - position[j, a]
-                    d2 += dx * dx
-                last = col == 1 or tier == m
-                # rounded down, so that a float32 ``bound`` still bounds (see ``DOWN32``)
-                bound[i, col] = math.inf if everyone and last else math.sqrt(d2) * DOWN32
+    return marked.sum()
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _store_row(position, found, r, i, lists, rel, span, tier, bound, everyone):
+    """Row ``r`` of ``found`` (the ``m`` nearest slots of slot ``i``, sorted) as ``i``'s list
+    and ``bound[i]`` (see ``build_lists``); False when it is marked for spilling."""
+    d = position.shape[1]
+    m = lists.shape[1]
+    stored = encode(lists, rel, span, i, found, r)
+    for col in range(2):
+        j = found[r, tier - 1] if col == 0 else found[r, m - 1]
+        d2 = 0.0
+        for a in range(d):
+            dx = position[i, a] - position[j, a]
+            d2 += dx * dx
+        last = col == 1 or tier == m
+        # rounded down, so that a float32 ``bound`` still bounds (see ``DOWN32``)
+        bound[i, col] = math.inf if everyone and last else math.sqrt(d2) * DOWN32
+    return stored
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def store_lists(rows, found, position, lists, rel, span, tier, bound, nchunk):
+    """``found[b]`` (the ``m`` nearest slots of slot ``rows[b]``, sorted by (distance, id),
+    e.g. from the KD-tree) as that slot's list and bounds, as ``build_lists`` stores its
+    own; returns the number of rows marked for spilling."""
+    n = position.shape[0]
+    count = rows.shape[0]
+    everyone = lists.shape[1] >= n - 1
+    nchunk = max(min(count, nchunk), 1)
+    per = (count + nchunk - 1) // nchunk
+    marked = np.zeros(nchunk, dtype=np.int64)
+    for ch in nb.prange(nchunk):
+        for b in range(ch * per, min(count, (ch + 1) * per)):
+            if not _store_row(position, found, b, rows[b], lists, rel, span, tier, bound,
+                              everyone):
+                marked[ch] += 1
     return marked.sum()
 
 

@@ -78,9 +78,11 @@ class CandidateLists:
 
         return run
 
-    def store_marked(self, marked: int, position: Any, ids: Any, grid: Any) -> bool:
+    def store_marked(self, marked: int, position: Any, ids: Any, grid: Any,
+                     search: Any = None) -> bool:
         """After ``build_lists`` marked ``marked`` rows: search and keep them in the spill
-        table. False when there are too many: ``offsets`` is cleared and the lists are
+        table (on ``grid``, or by ``search(rows, m)``, e.g. ``large_tree.TreeSearch.slots``).
+        False when there are too many: ``offsets`` is cleared and the lists are
         re-allocated as slots, to be built again (cold)."""
         from biosteer.simulate import large_list_kernels as ll
 
@@ -93,6 +95,9 @@ class CandidateLists:
             return False
         # slots as wide as the agent ids (int64 from 2^31 agents)
         rows = np.flatnonzero(self.lists[:, 0] == 0).astype(ids.dtype)
+        if search is not None:
+            self.spill, self.spilled = np.ascontiguousarray(search(rows, m), ids.dtype), rows
+            return True
         spill = np.empty((rows.size, m), dtype=ids.dtype)
         spec = grid.spec
         ll.spill_lists(rows, position, ids, grid.cell_start, grid.cell_items, grid.cell_key,

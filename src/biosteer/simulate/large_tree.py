@@ -1,0 +1,137 @@
+"""The large engine's candidate lists from a KD-tree, for flocks no one grid cell suits.
+
+A grid's cell side follows the flock's density; where densities differ by orders of magnitude
+(clusters of very different widths) the cell that keeps the dense clusters' cells small makes
+a sparse cluster's agent walk thousands of empty cells of the sparse (hashed) grid for each
+list: 10^5 agents in 20 clusters whose widths span two decades (``benchmarks/scale.py
+--layout mixed``, 2D) took 985 ms a rebuild on the grid, 10 us per agent against 0.36 us for
+the same number in equal clusters, and 10^6 of them 25 s. The KD-tree's search does not depend
+on the density: its lists are ``knn``'s, the same agents in the same order (ties by index),
+stored and bounded as ``build_lists`` stores its own (``large_kernels.store_lists``), and
+the rows that spill are taken from it too.
+
+Which search builds the lists is measured, per engine (``SearchChoice``): a sparse grid whose
+rebuild took more than ``TREE_PRIOR_NS`` per agent (before its first, a cold search of a few
+rows is timed), or more than the tree took the last time, hands the next rebuild to the tree,
+and every ``GRID_RETRY``-th tree rebuild the grid is timed again (the flock may have spread
+out). The lists are the same either way, so the choice moves only the time a rebuild takes,
+never the run.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from biosteer.neighbours.knn import knn_rows
+
+#: the searches ``LargeTVA(list_search=...)`` accepts: measured, always the grid, always the tree
+LIST_SEARCHES = ("auto", "grid", "tree")
+#: wall ns per agent above which a sparse grid's rebuild hands over to the tree (the tree took
+#: 2.5-4.7 us per agent for 10^5 agents here, 2 threads; the grid 0.27-0.36 on uniform and
+#: equal clusters, 10 on mixed ones)
+TREE_PRIOR_NS = 5000.0
+#: tree rebuilds between two timings of the grid
+GRID_RETRY = 8
+#: agents whose candidates are held at a time (20 int64 and 20 float64 each)
+TREE_BLOCK = 1 << 16
+#: rows ``grid_row_ns`` times the grid's search on
+SAMPLE_ROWS = 256
+
+
+class SearchChoice:
+    """The search of the next rebuild (``tree_next``), from the times measured so far."""
+
+    def __init__(self, mode: str) -> None:
+        if mode not in LIST_SEARCHES:
+            raise ValueError(f"list_search: must be one of {', '.join(LIST_SEARCHES)}, "
+                             f"got {mode!r}")
+        self.mode = mode
+        self.grid_ns = math.nan
+        self.tree_ns = math.nan
+        self.tree_runs = 0
+
+    def tree_next(self, sparse: bool, sample: Callable[[], float] | None = None) -> bool:
+        """Whether the next rebuild (on a sparse grid or not) should search the tree;
+        ``sample`` times the grid on a few rows when it has not been timed (``grid_row_ns``:
+        a first, cold build on a grid that does not suit the flock takes minutes)."""
+        if self.mode != "auto" or not sparse:
+            return self.mode == "tree"
+        if math.isnan(self.grid_ns) and sample is not None:
+            self.grid_ns = sample()
+        if not self.grid_ns > TREE_PRIOR_NS:
+            return False
+        if self.tree_runs and self.tree_runs % GRID_RETRY == 0:
+            return False  # time the grid again
+        return not self.grid_ns <= self.tree_ns
+
+    def measured(self, tree: bool, ns_per_agent: float) -> None:
+        """A rebuild's wall time per agent, on the tree or the grid."""
+        if tree:
+            self.tree_ns = ns_per_agent
+            self.tree_runs += 1
+        else:
+            self.grid_ns = ns_per_agent
+            if self.tree_runs:
+                self.tree_runs += 1  # the retry is counted, so the next one comes GRID_RETRY on
+
+
+def grid_row_ns(grid: Any, position: NDArray[np.float64], ids: Any, m: int) -> float:
+    """Wall ns per row of a cold search of the ``m`` nearest on ``grid`` (the engine's, after
+    the re-sort), timed on ``SAMPLE_ROWS`` slots spread over the flock."""
+    from biosteer.simulate import large_list_kernels as ll
+
+    rows = np.linspace(0, position.shape[0] - 1, SAMPLE_ROWS).astype(ids.dtype)
+    out = np.empty((rows.size, m), dtype=ids.dtype)
+    spec = grid.spec
+    started = time.perf_counter()
+    ll.spill_lists(rows, position, ids, grid.cell_start, grid.cell_items, grid.cell_key,
+                   grid.table, spec.origin, spec.dims, spec.inv_h, spec.margin, out)
+    return (time.perf_counter() - started) / rows.size * 1e9
+
+
+class TreeSearch:
+    """The ``m`` nearest of slots, from a KD-tree of the flock (``position`` (n, d), slot
+    order; ``ids`` its agent indices, which break ties, as ``knn`` breaks them)."""
+
+    def __init__(self, position: NDArray[np.float64], ids: Any) -> None:
+        n = position.shape[0]
+        self.ids, self.position = ids, position
+        self.by_agent = np.empty_like(position)
+        self.by_agent[ids] = position
+        self.slot_of = np.empty(n, dtype=ids.dtype)
+        self.slot_of[ids] = np.arange(n, dtype=ids.dtype)
+        self.tree = cKDTree(self.by_agent)
+
+    def slots(self, rows: Any, m: int) -> Any:
+        """(r, m) the ``m`` nearest slots of the slots ``rows`` (r,), sorted by (distance,
+        agent index); the type of ``CandidateLists.store_marked``'s ``search``."""
+        index, _ = knn_rows(self.tree, self.by_agent, self.ids[rows], m, workers=-1)
+        return self.slot_of[index]
+
+    def store(self, lists: Any, rel: bool, span: int, tier: int, bound: Any, nchunk: int
+              ) -> int:
+        """Every slot's list of the ``m = lists.shape[1]`` nearest (``m <= n - 1``) and its
+        bounds, searched in blocks of slots (neighbours in space); returns the number of rows
+        marked for spilling, as ``large_kernels.build_lists`` does."""
+        from biosteer.simulate import large_kernels as lk
+
+        n, m = lists.shape
+        marked = 0
+        for s0 in range(0, n, TREE_BLOCK):
+            rows = np.arange(s0, min(n, s0 + TREE_BLOCK))
+            marked += int(lk.store_lists(rows, self.slots(rows, m), self.position, lists, rel,
+                                         span, tier, bound, nchunk))
+        return marked
+
+
+def nearest_slots(position: NDArray[np.float64], ids: Any, k: int) -> Any:
+    """(n, k) the ``k`` nearest slots of every slot, ``knn``'s (ties by the agent indices
+    ``ids``): the lists of the KD-tree mode (a flock too crowded for any grid)."""
+    return np.ascontiguousarray(TreeSearch(position, ids).slots(np.arange(len(ids)), k))

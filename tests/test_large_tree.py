@@ -1,0 +1,89 @@
+"""The large engine's lists from the KD-tree (flocks of very different densities): the same
+lists as the grid's, the same runs as the exact engine, and the measured choice between them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from biosteer.geometry import AgentState, random_frames
+from biosteer.laws.tva import TVAParams, make_tva
+from biosteer.simulate import simulate
+from biosteer.simulate.large import LargeTVA, run_large_tva
+from biosteer.simulate.large_tree import GRID_RETRY, TREE_PRIOR_NS, SearchChoice
+from test_large_engine import assert_agree
+
+
+def mixed_flock(n: int, d: int, seed: int) -> AgentState:
+    """Clusters whose widths span two decades (``benchmarks/scale.py --layout mixed``)."""
+    rng = np.random.default_rng(seed)
+    side = n ** (1.0 / d)
+    centres = rng.uniform(0, side, (8, d))
+    width = side / 40 * 10 ** np.linspace(-1, 1, 8)
+    label = rng.integers(0, 8, n)
+    position = centres[label] + rng.normal(size=(n, d)) * width[label, None]
+    return AgentState(position, random_frames(n, d, rng), np.full(n, 0.06))
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_tree_lists_are_the_grids(d: int) -> None:
+    initial = mixed_flock(4000, d, seed=d)
+    params = TVAParams(k=5)
+    grid = LargeTVA(initial, params, 0.04, list_search="grid")
+    tree = LargeTVA(initial, params, 0.04, list_search="tree")
+    for _ in range(12):
+        grid.step()
+        tree.step()
+    # rebuilt on the same state: the same slots, lists, bounds
+    grid._rebuild(5)
+    tree._rebuild(5)
+    assert grid._grid is not None and grid._grid.sparse  # the case the tree is for
+    np.testing.assert_array_equal(tree.ids, grid.ids)
+    np.testing.assert_array_equal(tree.store.lists, grid.store.lists)
+    np.testing.assert_array_equal(tree.bound, grid.bound)
+    np.testing.assert_array_equal(tree.position, grid.position)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_tree_rebuilt_runs_agree_with_simulate(d: int) -> None:
+    initial = mixed_flock(600, d, seed=10 + d)
+    params = TVAParams(k=4, mu=1.0)
+    ref = simulate(make_tva(params), initial, dt=0.04, steps=60, record_every=10)
+    # short lists: rebuilds every few steps, all of them on the tree
+    out = run_large_tva(initial, params, dt=0.04, steps=60, record_every=10, list_size=6,
+                        list_search="tree")
+    assert_agree(ref, out)
+
+
+def test_the_choice_follows_the_measured_times() -> None:
+    choice = SearchChoice("auto")
+    assert not choice.tree_next(sparse=True)  # nothing measured: the grid
+    choice.measured(tree=False, ns_per_agent=TREE_PRIOR_NS / 2)
+    assert not choice.tree_next(sparse=True)  # a cheap grid stays
+    choice.measured(tree=False, ns_per_agent=TREE_PRIOR_NS * 4)
+    assert not choice.tree_next(sparse=False)  # a dense grid's ball search stays
+    assert choice.tree_next(sparse=True)  # a slow sparse grid tries the tree
+    choice.measured(tree=True, ns_per_agent=TREE_PRIOR_NS * 8)
+    assert not choice.tree_next(sparse=True)  # the tree was slower still: back to the grid
+    choice.measured(tree=False, ns_per_agent=TREE_PRIOR_NS * 16)
+    assert choice.tree_next(sparse=True)
+    runs = []
+    for _ in range(3 * GRID_RETRY):
+        tree = choice.tree_next(sparse=True)
+        runs.append(tree)
+        choice.measured(tree, TREE_PRIOR_NS * (1 if tree else 16))
+    # the grid is timed again once every GRID_RETRY rebuilds (its own timing counted)
+    assert [i for i, tree in enumerate(runs) if not tree] == [6, 6 + GRID_RETRY,
+                                                              6 + 2 * GRID_RETRY]
+    # before the grid's first rebuild a sample of rows is timed, once
+    timed: list[float] = []
+    fresh = SearchChoice("auto")
+    assert fresh.tree_next(sparse=True, sample=lambda: timed.append(1.0) or 4 * TREE_PRIOR_NS)
+    fresh.measured(tree=True, ns_per_agent=TREE_PRIOR_NS)
+    assert fresh.tree_next(sparse=True, sample=lambda: timed.append(1.0) or 0.0)
+    assert timed == [1.0]
+    assert not SearchChoice("auto").tree_next(sparse=False, sample=lambda: 4 * TREE_PRIOR_NS)
+    assert SearchChoice("tree").tree_next(sparse=False)
+    assert not SearchChoice("grid").tree_next(sparse=True)
+    with pytest.raises(ValueError, match="list_search: must be one of auto, grid, tree, got 'kd'"):
+        LargeTVA(mixed_flock(20, 2, seed=0), TVAParams(k=3), 0.04, list_search="kd")
