@@ -245,28 +245,37 @@ def run_huge(n: int, steps: int, decimate: int) -> dict:
 
 
 def run_steps(n: int, d: int, k: int, layout: str, steps: int) -> dict:
-    """The engine's steps alone (the first, cold one apart), for flocks whose other figures
-    would take too long to measure (mixed densities): which search built the lists too."""
+    """The engine's steps alone (the first, cold one apart) on ``layout`` and then on a
+    uniform flock of the same n, in one process (the ratio is within the run), for flocks
+    whose other figures would take too long to measure (mixed densities); which search
+    built the lists too."""
     from biosteer.laws.tva import TVAParams
     from biosteer.simulate.large import LargeTVA, prepare_kernels
 
     prepare_kernels(d)
-    engine = LargeTVA(make_flock(n, d, layout), TVAParams(k=k, mu=1.0), 0.04)
-    t0 = time.perf_counter()
-    engine.step()
-    t_first = time.perf_counter() - t0
-    engine.rebuilds = 0
-    search = engine._search
-    on_tree = search.tree_runs
-    t0 = time.perf_counter()
-    for _ in range(steps):
+    out: dict = {"n": n, "d": d, "k": k, "layout": layout, "steps": steps}
+    for name in (layout, "uniform"):
+        engine = LargeTVA(make_flock(n, d, name), TVAParams(k=k, mu=1.0), 0.04)
+        t0 = time.perf_counter()
         engine.step()
-    t_engine = (time.perf_counter() - t0) / steps
-    return {"n": n, "d": d, "k": k, "layout": layout, "steps": steps,
-            "engine_ns": t_engine / n * 1e9, "first_step_ns": t_first / n * 1e9,
-            "rebuilds": engine.rebuilds, "tree_rebuilds": search.tree_runs - on_tree,
-            "grid_rebuild_ns": search.grid_ns, "tree_rebuild_ns": search.tree_ns,
-            "load": os.getloadavg()[0]}
+        t_first = time.perf_counter() - t0
+        engine.rebuilds = 0
+        search = engine._search
+        on_tree = search.tree_runs
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            engine.step()
+        t_engine = (time.perf_counter() - t0) / steps
+        key = "" if name == layout else "uniform_"
+        out.update({f"{key}engine_ns": t_engine / n * 1e9,
+                    f"{key}first_step_ns": t_first / n * 1e9,
+                    f"{key}rebuilds": engine.rebuilds,
+                    f"{key}tree_rebuilds": search.tree_runs - on_tree,
+                    f"{key}grid_rebuild_ns": search.grid_ns,
+                    f"{key}tree_rebuild_ns": search.tree_ns})
+        del engine
+    out["load"] = os.getloadavg()[0]
+    return out
 
 
 def run_subprocess_case(n: int, d: int, k: int, layout: str, threads: int | None = None,
@@ -327,13 +336,16 @@ def run_all() -> None:
                       f"noise {r['noise_rebuilds'][0]} / {r['noise_rebuilds'][1]}), rebuilds "
                       f"{r['rebuilds']}; over {r['long_steps']} steps {r['long_ns']:.1f} ns "
                       f"({r['long_rebuilds']} rebuilds), load {r['load']:.2f}", flush=True)
-    # clusters of very different densities (widths over two decades): the steps only
+    # clusters of very different densities (widths over two decades): the steps only, against
+    # a uniform flock of the same n in the same process
     for d in (2, 3):
-        r = run_subprocess_case(1_000_000, d, 7, "mixed", steps_only=True)
+        n = 1_000_000
+        r = run_subprocess_case(n, d, 7, "mixed", steps_only=True)
         if r is not None:
             cases["mixed", d] = r
-            print(f"   mixed d={d}: {r['engine_ns']:.1f} ns per agent-step over {r['steps']} "
-                  f"steps, first step {r['first_step_ns']:.0f} ns, {r['rebuilds']} rebuilds "
+            print(f"   mixed d={d}, n={n:.0e}: {r['engine_ns']:.1f} ns per agent-step over "
+                  f"{r['steps']} steps (uniform {r['uniform_engine_ns']:.1f}), first step "
+                  f"{r['first_step_ns']:.0f} ns, {r['rebuilds']} rebuilds "
                   f"({r['tree_rebuilds']} on the KD-tree; grid {r['grid_rebuild_ns']:.0f} ns "
                   f"per agent, tree {r['tree_rebuild_ns']:.0f}), load {r['load']:.2f}",
                   flush=True)
@@ -358,13 +370,15 @@ def run_all() -> None:
     print("huge:", json.dumps(huge) if huge else out.stderr.strip()[-300:], flush=True)
     rows: list[tuple[str, str, str, bool | None]] = []
 
-    def add(name: str, value: float | None, fmt: str, target: float, below: bool = True
-            ) -> None:
-        if value is None:
-            rows.append((name, "not measured", f"{'<=' if below else '>='} {target:g}", None))
+    def add(name: str, value: float | None, fmt: str, target: float | None,
+            below: bool = True) -> None:
+        aim = "" if target is None else f"{'<=' if below else '>='} {target:g}"
+        if value is None or target is None:
+            rows.append((name, "not measured" if value is None else format(value, fmt), aim,
+                         None))
             return
         met = value <= target if below else value >= target
-        rows.append((name, format(value, fmt), f"{'<=' if below else '>='} {target:g}", met))
+        rows.append((name, format(value, fmt), aim, met))
 
     for d, ns_target, ratio_target, mem_target in ((2, 35, 110, 120), (3, 70, 75, 160)):
         u = cases.get(("uniform", d))
@@ -383,13 +397,13 @@ def run_all() -> None:
         add(f"{d}D   (over {LONG_STEPS} steps)", c["long_ns"] / u["long_ns"] if u and c else None,
             ".2f", 1.3)
         x = cases.get(("mixed", d))
-        add(f"{d}D mixed densities / uniform", x["engine_ns"] / u["engine_ns"] if u and x else None,
-            ".1f", 1.3)
+        add(f"{d}D mixed densities / uniform", x["engine_ns"] / x["uniform_engine_ns"]
+            if x else None, ".1f", 1.3)
         add(f"{d}D noise overhead %", 100 * u["noise_overhead"] if u else None, ".1f", 15)
         add(f"{d}D   (paired blocks' median)",
             100 * u["noise_overhead_paired"] if u else None, ".1f", 15)
         add(f"{d}D   (of it the draw + re-order)",
-            100 * u["noise_draw_share"] if u else None, ".1f", 15)
+            100 * u["noise_draw_share"] if u else None, ".1f", None)
     u2 = cases.get(("uniform", 2))
     groups_ms = u2["groups_ns_per_agent"] * u2["n"] * 1e-6 if u2 else None
     add("groups of 10^6, ms per record", groups_ms, ".0f", 100)

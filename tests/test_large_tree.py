@@ -67,14 +67,22 @@ def test_the_choice_follows_the_measured_times() -> None:
     assert not choice.tree_next(sparse=True)  # the tree was slower still: back to the grid
     choice.measured(tree=False, ns_per_agent=TREE_PRIOR_NS * 16)
     assert choice.tree_next(sparse=True)
-    runs = []
+    # the grid's sample is timed again every GRID_RETRY rebuilds on the tree, once each
+    sampled: list[int] = []
+
+    def sample() -> float:
+        sampled.append(choice.tree_runs)
+        return TREE_PRIOR_NS * 16
+
     for _ in range(3 * GRID_RETRY):
-        tree = choice.tree_next(sparse=True)
-        runs.append(tree)
-        choice.measured(tree, TREE_PRIOR_NS * (1 if tree else 16))
-    # the grid is timed again once every GRID_RETRY rebuilds (its own timing counted)
-    assert [i for i, tree in enumerate(runs) if not tree] == [6, 6 + GRID_RETRY,
-                                                              6 + 2 * GRID_RETRY]
+        assert choice.tree_next(sparse=True, sample=sample)
+        assert choice.tree_next(sparse=True, sample=sample)  # asked twice: sampled once
+        choice.measured(True, TREE_PRIOR_NS)
+    assert sampled == [GRID_RETRY, 2 * GRID_RETRY, 3 * GRID_RETRY]
+    # a sample that finds the grid cheap again hands the next rebuild back to it
+    while choice.tree_runs % GRID_RETRY:
+        choice.measured(True, TREE_PRIOR_NS)
+    assert not choice.tree_next(sparse=True, sample=lambda: TREE_PRIOR_NS / 2)
     # before the grid's first rebuild a sample of rows is timed, once
     timed: list[float] = []
     fresh = SearchChoice("auto")

@@ -13,9 +13,9 @@ the rows that spill are taken from it too.
 Which search builds the lists is measured, per engine (``SearchChoice``): a sparse grid whose
 rebuild took more than ``TREE_PRIOR_NS`` per agent (before its first, a cold search of a few
 rows is timed), or more than the tree took the last time, hands the next rebuild to the tree,
-and every ``GRID_RETRY``-th tree rebuild the grid is timed again (the flock may have spread
-out). The lists are the same either way, so the choice moves only the time a rebuild takes,
-never the run.
+and every ``GRID_RETRY``-th tree rebuild the grid's few rows are timed again (the flock may
+have spread out). The lists are the same either way, so the choice moves only the time a
+rebuild takes, never the run.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ LIST_SEARCHES = ("auto", "grid", "tree")
 #: 2.5-4.7 us per agent for 10^5 agents here, 2 threads; the grid 0.27-0.36 on uniform and
 #: equal clusters, 10 on mixed ones)
 TREE_PRIOR_NS = 5000.0
-#: tree rebuilds between two timings of the grid
+#: tree rebuilds between two timings of the grid's sample
 GRID_RETRY = 8
 #: agents whose candidates are held at a time (20 int64 and 20 float64 each)
 TREE_BLOCK = 1 << 16
@@ -56,20 +56,22 @@ class SearchChoice:
         self.grid_ns = math.nan
         self.tree_ns = math.nan
         self.tree_runs = 0
+        self._sampled_at = -1
 
     def tree_next(self, sparse: bool, sample: Callable[[], float] | None = None) -> bool:
-        """Whether the next rebuild (on a sparse grid or not) should search the tree;
-        ``sample`` times the grid on a few rows when it has not been timed (``grid_row_ns``:
-        a first, cold build on a grid that does not suit the flock takes minutes)."""
+        """Whether the next rebuild (on a sparse grid or not) should search the tree.
+
+        ``sample`` times the grid's search on a few rows (``grid_row_ns``): before the grid's
+        first rebuild, and again every ``GRID_RETRY`` rebuilds on the tree, in place of a
+        rebuild on the grid (a grid that does not suit the flock took ten minutes for one,
+        10^6 agents in 3D)."""
         if self.mode != "auto" or not sparse:
             return self.mode == "tree"
-        if math.isnan(self.grid_ns) and sample is not None:
-            self.grid_ns = sample()
-        if not self.grid_ns > TREE_PRIOR_NS:
-            return False
-        if self.tree_runs and self.tree_runs % GRID_RETRY == 0:
-            return False  # time the grid again
-        return not self.grid_ns <= self.tree_ns
+        due = math.isnan(self.grid_ns) or (self.tree_runs % GRID_RETRY == 0
+                                          and self._sampled_at != self.tree_runs)
+        if due and sample is not None:
+            self.grid_ns, self._sampled_at = sample(), self.tree_runs
+        return self.grid_ns > TREE_PRIOR_NS and not self.grid_ns <= self.tree_ns
 
     def measured(self, tree: bool, ns_per_agent: float) -> None:
         """A rebuild's wall time per agent, on the tree or the grid."""
@@ -78,8 +80,6 @@ class SearchChoice:
             self.tree_runs += 1
         else:
             self.grid_ns = ns_per_agent
-            if self.tree_runs:
-                self.tree_runs += 1  # the retry is counted, so the next one comes GRID_RETRY on
 
 
 def grid_row_ns(grid: Any, position: NDArray[np.float64], ids: Any, m: int) -> float:
