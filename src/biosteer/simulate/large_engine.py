@@ -184,7 +184,6 @@ class LargeTVA:
         """The turning noise's standard normals of step ``step`` into ``turning_normals``, in
         slot order (``compute_controls`` draws its step's; with noise only)."""
         from biosteer.neighbours import grid_kernels as gk
-        from biosteer.simulate import large_layout_kernels as lay
 
         shape = (self.n, self.dim - 1)
         if self._normals is None:
@@ -193,8 +192,7 @@ class LargeTVA:
             self._normals = TurningNormals(self.seed, shape, 4 * gk.n_threads())
             self.turning_normals = np.empty(shape)
         with kernel_threads(self.n):
-            lay.gather_rows(self._normals.draw(step), self.ids, self.turning_normals)
-        return self.turning_normals
+            return self._normals.draw_rows(step, self.ids, self.turning_normals)
 
     def turning_rates(self, slots: Any = None) -> FloatArray | None:
         """(n, d - 1) (or ``slots``' rows) rad/s: the turning noise the last
@@ -280,9 +278,9 @@ class LargeTVA:
         self.tier, spec = self._tier(k, m), grid.spec
         # the promises are rebuilt below: their memory marks each row's seed (see build_lists)
         self.expire = self.expire if self.expire.shape[0] == n else np.empty(n, np.float32)
-        started = time.perf_counter()
         tree = m < n - 1 and self._search.tree_next(
             grid.sparse, lambda: grid_row_ns(grid, self.position, self.ids, m))
+        started = time.perf_counter()  # the rebuild's search, not the sample's
         search = TreeSearch(self.position, self.ids) if tree else None
         while True:
             if search is not None:

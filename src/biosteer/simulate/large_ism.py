@@ -143,7 +143,6 @@ class LargeISM:
         """
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_ism_kernels as ik
-        from biosteer.simulate import large_layout_kernels as lay
 
         tva, p = self.tva, self.params
         inner = tva.compute_controls(keep=True)
@@ -159,7 +158,7 @@ class LargeISM:
                 self._slot_kicks = np.empty((n, d - 1))
             kicks = self._slot_kicks
             with kernel_threads(n):
-                lay.gather_rows(self._kicks.draw(round(self.time / self.dt)), tva.ids, kicks)
+                self._kicks.draw_rows(round(self.time / self.dt), tva.ids, kicks)
         turning = tva.turning_normals
         with kernel_threads(n):
             contrast = ik.ism_controls(

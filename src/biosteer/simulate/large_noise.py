@@ -258,6 +258,15 @@ class TurningNormals:
         rng.standard_normal(out=out)
         return out.reshape(self.shape)
 
+    def draw_rows(self, step: int, ids: NDArray[np.integer], out: NDArray[np.float64]
+                  ) -> NDArray[np.float64]:
+        """``out[s] = draw(step)[ids[s]]``: the normals of step ``step`` re-ordered into an
+        engine's slot order (``ids`` its agent indices; ``out`` (n, d - 1), returned)."""
+        from biosteer.simulate import large_layout_kernels as lay
+
+        lay.gather_rows(self.draw(step), ids, out)
+        return out
+
 
 def turning_normals(seed: int, step: int, shape: tuple[int, ...], nchunk: int,
                     stream: int = NOISE_STREAM) -> NDArray[np.float64]:
