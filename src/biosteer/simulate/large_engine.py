@@ -123,7 +123,7 @@ class LargeTVA:
             self.frame = np.array(initial.frame[:, :1], dtype=np.float64, order="C")
         else:
             self.frame = take(initial.frame)
-        self.ids = np.arange(n, dtype=np.int32 if n < 2**31 else np.int64)
+        self.ids: IntArray = np.arange(n, dtype=np.int32 if n < 2**31 else np.int64)
         self._speed = take(initial.speed)
         self._speed = self._speed_at(self.time)
         if isinstance(self._speed_fn, ConstantSpeed):
