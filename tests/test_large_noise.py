@@ -41,6 +41,26 @@ def test_reused_buffers_and_the_fallback(monkeypatch: pytest.MonkeyPatch) -> Non
     assert starved.fallbacks == 1
 
 
+@pytest.mark.parametrize("shape", [(30_000, 1), (25_001, 2), (9_000, 3), (100, 2)])
+def test_normals_scattered_into_slot_order(shape: tuple[int, ...],
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    # an engine's slots: a permutation of its agents; with the inverse (scattered as the
+    # chunks merge), without it (gathered), and numpy's fallback with it; (100, 2): one chunk
+    ids = np.random.default_rng(shape[0]).permutation(shape[0]).astype(np.int32)
+    slot_of = np.empty_like(ids)
+    slot_of[ids] = np.arange(ids.size, dtype=ids.dtype)
+    want = numpy_normals(9, 4, shape)[ids]
+    normals = TurningNormals(9, shape, 6)
+    for inverse in (slot_of, None):
+        out = np.full(shape, np.nan)
+        assert normals.draw_rows(4, ids, out, inverse) is out
+        np.testing.assert_array_equal(out, want)
+    monkeypatch.setattr(large_noise, "OVERLAP", 0)
+    starved, out = TurningNormals(9, shape, 6), np.full(shape, np.nan)
+    np.testing.assert_array_equal(starved.draw_rows(4, ids, out, slot_of), want)
+    assert starved.fallbacks == (starved.nchunk > 1)
+
+
 @pytest.mark.parametrize("d, n", [(2, 60), (3, 60), (3, 10_000)])
 def test_noisy_large_engine_agrees_with_simulate(d: int, n: int) -> None:
     rng = np.random.default_rng(d)

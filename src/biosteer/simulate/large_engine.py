@@ -149,6 +149,7 @@ class LargeTVA:
         self.noise, self.seed = float(noise), int(seed)
         self.turning_sigma = math.sqrt(2.0 * self.noise / self.dt)
         self._normals: Any = None
+        self._slot_of: IntArray | None = None  # the inverse of ids, until the next re-sort
         self.turning_normals = np.empty((0, self.dim - 1))
 
     @property
@@ -192,7 +193,7 @@ class LargeTVA:
             self._normals = TurningNormals(self.seed, shape, 4 * gk.n_threads())
             self.turning_normals = np.empty(shape)
         with kernel_threads(self.n):
-            return self._normals.draw_rows(step, self.ids, self.turning_normals)
+            return self._normals.draw_rows(step, self.ids, self.turning_normals, self.slot_of())
 
     def turning_rates(self, slots: Any = None) -> FloatArray | None:
         """(n, d - 1) (or ``slots``' rows) rad/s: the turning noise the last
@@ -234,7 +235,7 @@ class LargeTVA:
         rebuild positions and promises lend their memory as scratch (not ``order``'s)."""
         from biosteer.simulate import large_layout_kernels as lay
 
-        n = self.n
+        n, self._slot_of = self.n, None
         spares = [a for a in (self.bound, self.expire, self.strays.ref)
                   if not np.may_share_memory(a, order)]
         lay.resort((self.position, self.frame.reshape(n, -1), self._speed.reshape(-1, 1),
@@ -349,7 +350,7 @@ class LargeTVA:
             agents = self._check_agents(agents)
             size = agents.size
             rows = np.full(n, -1, dtype=self.ids.dtype)
-            rows[self._slots_of(agents)] = np.arange(size, dtype=self.ids.dtype)
+            rows[self.slot_of()[agents]] = np.arange(size, dtype=self.ids.dtype)
         theta = np.empty(size)
         fallback = np.empty(size, dtype=np.bool_)
         defined = np.empty(size, dtype=np.bool_)
@@ -466,16 +467,17 @@ class LargeTVA:
             raise ValueError(f"agents: expected increasing indices in [0, {self.n})")
         return chosen
 
-    def _slots_of(self, agents: IntArray) -> IntArray:
-        slot_of = np.empty(self.n, dtype=self.ids.dtype)
-        slot_of[self.ids] = np.arange(self.n, dtype=self.ids.dtype)
-        slots: Any = slot_of[agents]
-        return slots
+    def slot_of(self) -> IntArray:
+        """(n,) the slot of every agent: the inverse of ``ids`` (kept until a re-sort)."""
+        if self._slot_of is None:
+            self._slot_of = np.empty(self.n, dtype=self.ids.dtype)
+            self._slot_of[self.ids] = np.arange(self.n, dtype=self.ids.dtype)
+        return self._slot_of
 
     def _subset_snapshot(self, groups: bool, agents: IntArray) -> tuple[AgentState, Controls]:
         """``snapshot`` of the agents ``agents`` only: the flock is not unsorted."""
         k, ids, dg = self.k, self.ids, self._diag
-        slots = self._slots_of(agents)
+        slots = self.slot_of()[agents]
         kept = dg["agents"]
         if kept is None:
             rows: Any = slots

@@ -158,7 +158,7 @@ class LargeISM:
                 self._slot_kicks = np.empty((n, d - 1))
             kicks = self._slot_kicks
             with kernel_threads(n):
-                self._kicks.draw_rows(round(self.time / self.dt), tva.ids, kicks)
+                self._kicks.draw_rows(round(self.time / self.dt), tva.ids, kicks, tva.slot_of())
         turning = tva.turning_normals
         with kernel_threads(n):
             contrast = ik.ism_controls(

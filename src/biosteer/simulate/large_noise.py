@@ -114,7 +114,9 @@ def _next(st):
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
 def _next_double(st):
-    return np.float64(_next(st) >> _U11) * (1.0 / 9007199254740992.0)
+    # through int64 (the value is below 2^53): x86 has no unsigned 64-bit conversion, and
+    # LLVM's sequence for one costs more than the draw
+    return np.float64(np.int64(_next(st) >> _U11)) * (1.0 / 9007199254740992.0)
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
@@ -139,9 +141,11 @@ def _chunks(states, inc_hi, inc_lo, span, values, starts, counts):
                 idx = np.intp(r & _BYTE)
                 r = r >> _U8
                 rabs = (r >> _U1) & _FRAC
-                x = np.float64(rabs) * wi_double[idx]
-                if r & _U1:
-                    x = -x
+                # the sign as a factor of +-1 (exact), not a branch taken half the time at
+                # random; both conversions through int64 (see _next_double): 10^6 samples on
+                # one thread 11.4-12.1 -> 5.6-7.1 ms, the same numbers
+                x = (np.float64(np.int64(rabs)) * wi_double[idx]
+                     * (1.0 - 2.0 * np.float64(np.int64(r & _U1))))
                 if rabs < ki_double[idx]:
                     break
                 if idx == 0:
@@ -204,6 +208,32 @@ def _gather(values, first, last, offset, out):
                 out[j] = values[c, s]
 
 
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _scatter(values, first, last, offset, slot_of, out):
+    """``_gather`` into slot order: sample ``j`` of agent ``a = j // w`` (``out`` (n, w))
+    to ``out[slot_of[a], j - a w]``. One pass of random writes, where the copy into agent
+    order and a gather by ``ids`` took two (10^6 agents, 2D, two threads: 3.8 against 4.5
+    ms)."""
+    total = out.size
+    w = out.shape[1]
+    flat = out.reshape(total)
+    for c in nb.prange(values.shape[0]):
+        base = offset[c] - first[c]
+        end = min(last[c], total - base)
+        if w == 1:  # 2D; no division by a width known only at run time (nor in 3D)
+            for s in range(first[c], end):
+                flat[slot_of[base + s]] = values[c, s]
+        elif w == 2:
+            for s in range(first[c], end):
+                j = base + s
+                flat[2 * slot_of[j >> 1] + (j & 1)] = values[c, s]
+        else:
+            for s in range(first[c], end):
+                j = base + s
+                a = j // w
+                flat[w * slot_of[a] + j - a * w] = values[c, s]
+
+
 class TurningNormals:
     """The standard normals of the turning noise of every step, in reused buffers.
 
@@ -236,6 +266,14 @@ class TurningNormals:
 
     def draw(self, step: int) -> NDArray[np.float64]:
         """The normals of step ``step``, shape ``shape``."""
+        self._draw(step, None, self._out)
+        return self._out.reshape(self.shape)
+
+    def _draw(self, step: int, slot_of: NDArray[np.integer] | None, into: NDArray[np.float64]
+              ) -> bool:
+        """The normals of step ``step`` into ``into``, in agent order (``slot_of`` None) or
+        row ``a`` at ``into[slot_of[a]]``: True; False where the chunks could not be merged
+        and numpy drew them, into ``_out`` in agent order."""
         rng = np.random.default_rng([self.seed, self.stream, int(step)])
         out = self._out
         if self.nchunk > 1:
@@ -252,19 +290,28 @@ class TurningNormals:
             ok = _merge(self._starts, self._counts, self.length, first, last)
             offset = np.concatenate([[0], np.cumsum(last - first)[:-1]])
             if ok and offset[-1] + last[-1] - first[-1] >= out.size:
-                _gather(self._values, first, last, offset, out)
-                return out.reshape(self.shape)
+                if slot_of is None:
+                    _gather(self._values, first, last, offset, into.reshape(-1))
+                else:
+                    _scatter(self._values, first, last, offset, slot_of, into)
+                return True
             self.fallbacks += 1
         rng.standard_normal(out=out)
-        return out.reshape(self.shape)
+        return False
 
-    def draw_rows(self, step: int, ids: NDArray[np.integer], out: NDArray[np.float64]
-                  ) -> NDArray[np.float64]:
+    def draw_rows(self, step: int, ids: NDArray[np.integer], out: NDArray[np.float64],
+                  slot_of: NDArray[np.integer] | None = None) -> NDArray[np.float64]:
         """``out[s] = draw(step)[ids[s]]``: the normals of step ``step`` re-ordered into an
-        engine's slot order (``ids`` its agent indices; ``out`` (n, d - 1), returned)."""
+        engine's slot order (``ids`` its agent indices; ``out`` (n, d - 1), returned).
+        ``slot_of``, the inverse of ``ids`` where the caller keeps one, puts each sample in
+        its slot as it is merged (see ``_scatter``), not by a pass of its own."""
         from biosteer.simulate import large_layout_kernels as lay
 
-        lay.gather_rows(self.draw(step), ids, out)
+        if slot_of is None:
+            self._draw(step, None, self._out)
+        elif self._draw(step, slot_of, out):
+            return out
+        lay.gather_rows(self._out.reshape(self.shape), ids, out)  # agent order to slots
         return out
 
 
