@@ -202,8 +202,7 @@ class LargeTVA:
         if self.noise <= 0:
             return None
         normals = self.turning_normals if slots is None else self.turning_normals[slots]
-        rates: FloatArray = self.turning_sigma * normals
-        return rates
+        return self.turning_sigma * normals
 
     def frames(self, slots: Any = None) -> FloatArray:
         """(n, d, d) float, rows x, y[, z], of every slot (or of ``slots``): in 2D the
@@ -453,11 +452,12 @@ class LargeTVA:
         return AgentState(position, frame, speed, self.time), Controls(curvature, diagnostics)
 
     def _add_groups(self, diagnostics: dict[str, Diagnostic], agents: IntArray | None) -> None:
+        from biosteer.neighbours import grid_kernels as gk
         from biosteer.neighbours import groups_kernels as gr
 
-        dg = self._diag
-        group = np.empty(self.n, dtype=np.int64)
-        count = int(gr.label_groups(dg["chosen"], dg["extra"], self.ids, group))
+        dg, group = self._diag, np.empty(self.n, dtype=np.int64)
+        with kernel_threads(self.n):  # a block of slots on each thread
+            count = gr.label_groups(dg["chosen"], dg["extra"], self.ids, group, gk.n_threads())
         diagnostics.update(group_diagnostics(group if agents is None else group[agents], count))
 
     def _check_agents(self, agents: Any) -> IntArray:
