@@ -26,8 +26,8 @@ density 1 per m^2 / m^3 (``clusters``: 20 Gaussian clusters; ``mixed``: 20 whose
 log-uniform over two decades about those, densities over four (2D) and six (3D)), random
 headings, 0.06 m/s, mu = 1/s, dt = 0.04 s. The reference step is ``knn`` (cKDTree, all cores)
 for K + 1 neighbours, Algorithm 1's mean direction, the TVA curvature and ``exact_step`` in
-numpy. ``groups ns`` is the labelling of the
-communication groups of one recorded step (union-find over the K-NN edges) per agent; ``noise``
+numpy. ``groups ns`` is the labelling of the communication groups of one recorded step
+(union-find over the K-NN edges; the median of five calls) per agent; ``noise``
 the extra cost of a step with ``[noise] rotational_diffusion`` (blocks of 5 steps with and without
 noise interleaved: the ratio of the sums, and the median of each noisy block over the quiet one
 before it, which a rebuild in one block or a burst of load moves less; and, of it, the draw of
@@ -140,9 +140,12 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int,
     for _ in range(3):
         engine.step()
     engine.compute_controls(keep=True)
-    t0 = time.perf_counter()
-    engine._add_groups({}, None)
-    t_groups = time.perf_counter() - t0
+    labelled = []  # the median of five: one call is moved by tens of % by this VM's load
+    for _ in range(5):
+        t0 = time.perf_counter()
+        engine._add_groups({}, None)
+        labelled.append(time.perf_counter() - t0)
+    t_groups = float(np.median(labelled))
     del engine
     # turning noise: the same steps with [noise] rotational_diffusion, and without, interleaved
     # so that both see the same load
