@@ -7,13 +7,26 @@ are compared with the safety layer replaced by a pass-through, because wrapping 
 robots in ``SafeBackend`` (the guard real robots run under, with its acceleration limit) is an
 intended change; ``test_the_guard_is_the_only_change_on_robots`` measures what it changes.
 Regenerate the file only where a change of results is meant, and say why in the commit.
+
+The digests are those of the machine that made them: numpy and OpenBLAS pick their kernels by
+CPU, and a last bit that differs grows over a run (on 2026-12-23's AMD EPYC VM 17 of the 22
+runs differed from them at ``REFERENCE`` as at its successors). Where a run's digests differ
+from the saved ones, the same run of ``REFERENCE``'s code on this machine is the reference
+(``git archive`` of the commit, run in a subprocess); a clone without that commit fails as
+before.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
+import os
+import subprocess
+import sys
+import tarfile
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +38,57 @@ from biosteer.scenarios.spec import load_scenario
 
 SAVED = json.loads((Path(__file__).parent / "data" / "main_digests.json").read_text())
 RUNS = sorted(SAVED)
+#: the last main whose CI passed against the saved digests (on the machine that made them)
+REFERENCE = "274f3c21b6278ded9530dc4caf6860ab604a26ec"
+ROOT = Path(__file__).resolve().parents[1]
+
+# run in a subprocess on REFERENCE's source: every saved run's digests, as this module takes them
+_REFERENCE_RUNS = """
+import contextlib, hashlib, json, sys
+import numpy as np
+import biosteer.testbed.run as testbed_run
+from biosteer.runs import run
+from biosteer.scenarios.spec import load_scenario
+
+class PassThrough:
+    def __init__(self, inner):
+        self.inner = inner
+        self.rejected = np.zeros(len(inner.names), dtype=np.int64)
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+    def guard(self, stop=None):
+        return contextlib.nullcontext(self)
+
+testbed_run.safety_for = lambda cfg, start, device: PassThrough(device)
+out = {}
+for key in json.loads(sys.argv[1]):
+    name, backend = key.split("/")
+    ds = run(load_scenario(name, ['duration="4 s"']),
+             backend=None if backend == "ideal" else backend)
+    ds = ds.drop_vars([v for v in ("compute_time", "lateness") if v in ds])
+    out[key] = {v: hashlib.sha256(np.ascontiguousarray(ds[v].values).tobytes()).hexdigest()[:16]
+                for v in sorted(ds.data_vars) if ds[v].values.dtype.kind in "fiub"}
+print(json.dumps(out))
+"""
+
+
+@functools.lru_cache(maxsize=1)
+def reference_here() -> dict[str, dict[str, str]] | None:
+    """Every saved run's digests from ``REFERENCE``'s code on this machine; None when this
+    clone lacks the commit."""
+    folder = Path(tempfile.mkdtemp(prefix="biosteer-reference-"))
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", REFERENCE, "src"],
+                             capture_output=True, timeout=120)
+    if archive.returncode != 0:
+        return None
+    (folder / "src.tar").write_bytes(archive.stdout)
+    with tarfile.open(folder / "src.tar") as tar:
+        tar.extractall(folder, filter="data")
+    env = {**os.environ, "PYTHONPATH": str(folder / "src")}
+    done = subprocess.run([sys.executable, "-c", _REFERENCE_RUNS, json.dumps(RUNS)], env=env,
+                          capture_output=True, text=True, timeout=900, check=True)
+    found: dict[str, dict[str, str]] = json.loads(done.stdout.strip().splitlines()[-1])
+    return found
 
 
 def digest(ds) -> dict[str, str]:
@@ -61,6 +125,11 @@ def test_results_are_bit_for_bit_those_of_the_previous_main(key, monkeypatch):
     ds = ds.drop_vars([v for v in ("compute_time", "lateness") if v in ds])
     now = digest(ds)
     changed = sorted(v for v in SAVED[key] if now.get(v) != SAVED[key][v])
+    if changed:  # another machine's digests, or a change: the previous main, run here, says
+        here = reference_here()
+        assert here is not None, f"{key}: {changed} differ from the saved digests ({REFERENCE} " \
+            "is not in this clone to run here)"
+        changed = sorted(v for v in SAVED[key] if now.get(v) != here[key].get(v))
     assert not changed, f"{key}: {changed} differ from the previous main"
 
 
