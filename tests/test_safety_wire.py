@@ -341,8 +341,10 @@ time.sleep(1.0)  # discovery
 junk = PoseStamped(Header(Time.from_seconds(time.time() - 100.0), "junk"),
                    Pose(Point(1.0, 1.0, 0.0), yaw_quaternion(0.0)))
 start, sent = time.monotonic(), 0
-while time.monotonic() - start < seconds:
-    while sent < int((time.monotonic() - start) * rate):
+while (now := time.monotonic()) - start < seconds:
+    # at most 500 before the clock is read again: where writes cannot keep up with the rate
+    # (a slower machine) the flood still ends on time
+    for _ in range(min(int((now - start) * rate) - sent, 500)):
         out[sent % 8].write(junk)
         sent += 1
     time.sleep(0.0005)
@@ -379,7 +381,10 @@ def test_genuine_poses_keep_flowing_under_a_flood_of_junk(tmp_path: Path, domain
         stop(dep, signal.SIGINT)
         assert dep.returncode == 0, (tmp_path / "deploy.log").read_text()
     rates = [float(line.split()[2]) for line in sent]
-    assert sum(rates) > 10000, rates  # ~30 k/s on a quiet machine
+    # junk at 5x the genuine poses' rate at least (8 robots at up to 100 Hz): ~30 k/s on the
+    # faster machine, ~7.7 k/s on 2026-12-23's slower VM, where the two floods, the test-bed
+    # and the deploy share two cores (the 10 k/s asked for before was that machine's floor)
+    assert sum(rates) > 4000, rates
     ds = load_result(out)
     valid = ds["pose_valid"].values
     flood = valid[before + 30:during]  # from ~1 s after the floods started
