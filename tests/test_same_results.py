@@ -42,33 +42,12 @@ RUNS = sorted(SAVED)
 REFERENCE = "274f3c21b6278ded9530dc4caf6860ab604a26ec"
 ROOT = Path(__file__).resolve().parents[1]
 
-# run in a subprocess on REFERENCE's source: every saved run's digests, as this module takes them
+# run in a subprocess on REFERENCE's source: this module's own runs, every saved one's digests
 _REFERENCE_RUNS = """
-import contextlib, hashlib, json, sys
-import numpy as np
-import biosteer.testbed.run as testbed_run
-from biosteer.runs import run
-from biosteer.scenarios.spec import load_scenario
-
-class PassThrough:
-    def __init__(self, inner):
-        self.inner = inner
-        self.rejected = np.zeros(len(inner.names), dtype=np.int64)
-    def __getattr__(self, name):
-        return getattr(self.inner, name)
-    def guard(self, stop=None):
-        return contextlib.nullcontext(self)
-
-testbed_run.safety_for = lambda cfg, start, device: PassThrough(device)
-out = {}
-for key in json.loads(sys.argv[1]):
-    name, backend = key.split("/")
-    ds = run(load_scenario(name, ['duration="4 s"']),
-             backend=None if backend == "ideal" else backend)
-    ds = ds.drop_vars([v for v in ("compute_time", "lateness") if v in ds])
-    out[key] = {v: hashlib.sha256(np.ascontiguousarray(ds[v].values).tobytes()).hexdigest()[:16]
-                for v in sorted(ds.data_vars) if ds[v].values.dtype.kind in "fiub"}
-print(json.dumps(out))
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import test_same_results as same
+print(json.dumps({key: same.run_digests(key) for key in json.loads(sys.argv[2])}))
 """
 
 
@@ -76,17 +55,19 @@ print(json.dumps(out))
 def reference_here() -> dict[str, dict[str, str]] | None:
     """Every saved run's digests from ``REFERENCE``'s code on this machine; None when this
     clone lacks the commit."""
-    folder = Path(tempfile.mkdtemp(prefix="biosteer-reference-"))
     archive = subprocess.run(["git", "-C", str(ROOT), "archive", REFERENCE, "src"],
                              capture_output=True, timeout=120)
     if archive.returncode != 0:
         return None
-    (folder / "src.tar").write_bytes(archive.stdout)
-    with tarfile.open(folder / "src.tar") as tar:
-        tar.extractall(folder, filter="data")
-    env = {**os.environ, "PYTHONPATH": str(folder / "src")}
-    done = subprocess.run([sys.executable, "-c", _REFERENCE_RUNS, json.dumps(RUNS)], env=env,
-                          capture_output=True, text=True, timeout=900, check=True)
+    with tempfile.TemporaryDirectory(prefix="biosteer-reference-") as tmp:
+        folder = Path(tmp)
+        (folder / "src.tar").write_bytes(archive.stdout)
+        with tarfile.open(folder / "src.tar") as tar:
+            tar.extractall(folder, filter="data")
+        env = {**os.environ, "PYTHONPATH": str(folder / "src")}
+        done = subprocess.run([sys.executable, "-c", _REFERENCE_RUNS, str(Path(__file__).parent),
+                               json.dumps(RUNS)], env=env, capture_output=True, text=True,
+                              timeout=900, check=True)
     found: dict[str, dict[str, str]] = json.loads(done.stdout.strip().splitlines()[-1])
     return found
 
@@ -110,20 +91,28 @@ class _PassThrough:
         return contextlib.nullcontext(self)
 
 
+def run_digests(key: str) -> dict[str, str]:
+    """The digests of the saved run ``key`` (robots without the safety layer)."""
+    import biosteer.testbed.run as testbed_run
+
+    name, backend = key.split("/")
+    guarded = testbed_run.safety_for
+    testbed_run.safety_for = lambda cfg, start, device: _PassThrough(device)
+    try:
+        ds = run(load_scenario(name, ['duration="4 s"']),
+                 backend=None if backend == "ideal" else backend)
+    finally:
+        testbed_run.safety_for = guarded
+    return digest(ds.drop_vars([v for v in ("compute_time", "lateness") if v in ds]))
+
+
 def test_every_builtin_has_a_saved_reference():
     assert {key.split("/")[0] for key in RUNS} == set(builtin_names())
 
 
 @pytest.mark.parametrize("key", RUNS)
-def test_results_are_bit_for_bit_those_of_the_previous_main(key, monkeypatch):
-    import biosteer.testbed.run as testbed_run
-
-    name, backend = key.split("/")
-    monkeypatch.setattr(testbed_run, "safety_for", lambda cfg, start, device: _PassThrough(device))
-    ds = run(load_scenario(name, ['duration="4 s"']),
-             backend=None if backend == "ideal" else backend)
-    ds = ds.drop_vars([v for v in ("compute_time", "lateness") if v in ds])
-    now = digest(ds)
+def test_results_are_bit_for_bit_those_of_the_previous_main(key):
+    now = run_digests(key)
     changed = sorted(v for v in SAVED[key] if now.get(v) != SAVED[key][v])
     if changed:  # another machine's digests, or a change: the previous main, run here, says
         here = reference_here()
