@@ -8,9 +8,10 @@ import pytest
 
 from biosteer.geometry import AgentState, random_frames
 from biosteer.laws.tva import TVAParams, make_tva
+from biosteer.neighbours.knn import knn
 from biosteer.simulate import simulate
 from biosteer.simulate.large import LargeTVA, run_large_tva
-from biosteer.simulate.large_tree import GRID_RETRY, TREE_PRIOR_NS, SearchChoice
+from biosteer.simulate.large_tree import GRID_RETRY, TREE_PRIOR_NS, SearchChoice, TreeSearch
 from test_large_engine import assert_agree
 
 
@@ -23,6 +24,44 @@ def mixed_flock(n: int, d: int, seed: int) -> AgentState:
     label = rng.integers(0, 8, n)
     position = centres[label] + rng.normal(size=(n, d)) * width[label, None]
     return AgentState(position, random_frames(n, d, rng), np.full(n, 0.06))
+
+
+def hard_flocks(n: int, d: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Flocks that break careless pruning: ties everywhere (a lattice, coincident agents),
+    no spread along some axes (collinear), densities six decades apart."""
+    u = rng.uniform(0, 10, (n, d))
+    return {"uniform": u, "lattice": np.floor(u),
+            "collinear": np.c_[u[:, :1], np.zeros((n, d - 1))],
+            "coincident": np.repeat(u[: n // 4], 4, axis=0)[:n],
+            "mixed": np.where(rng.random((n, 1)) < 0.5, 5 + u * 1e-3, u * 1e3)}
+
+
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("levels", [None, 0, 3])
+def test_tree_finds_knns_neighbours(d: int, levels: int | None) -> None:
+    """The numba tree's m nearest of every slot are ``knn``'s, in its order (ties by agent
+    index), whatever the leaf size (the default, one leaf, leaves of ~n/8 agents)."""
+    from biosteer.neighbours import tree_kernels as tk
+
+    rng = np.random.default_rng(40 + d)
+    n, m = 400, 11
+    for name, by_agent in hard_flocks(n, d, rng).items():
+        for dtype in (np.int64, np.int32):
+            ids = rng.permutation(n).astype(dtype)  # slot s holds agent ids[s]
+            position = np.ascontiguousarray(by_agent[ids])
+            search = TreeSearch(position, ids)
+            if levels is not None:  # the same tree, rebuilt with other leaves
+                search.levels = levels
+                nodes = (1 << (levels + 1)) - 1
+                search.start, search.stop = np.empty(nodes, np.int64), np.empty(nodes, np.int64)
+                search.low, search.high = np.empty((nodes, d)), np.empty((nodes, d))
+                tk.build(position, ids, levels, search.order, search.tpos, search.tids,
+                         search.start, search.stop, search.low, search.high)
+            rows = rng.permutation(n)[: n // 2]
+            found = search.slots(rows, m)
+            assert found.dtype == dtype
+            expected, _ = knn(by_agent, m)
+            np.testing.assert_array_equal(ids[found], expected[ids[rows]], err_msg=name)
 
 
 @pytest.mark.parametrize("d", [2, 3])

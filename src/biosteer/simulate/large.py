@@ -73,6 +73,7 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     from biosteer.geometry.frames import random_frames
     from biosteer.neighbours import extent_kernels as ek
     from biosteer.neighbours import groups_kernels as gr
+    from biosteer.neighbours import tree_kernels as tk
     from biosteer.neighbours.numba_cache import cached
     from biosteer.simulate import large_frame_kernels as fk
     from biosteer.simulate import large_kernels as lk
@@ -83,8 +84,8 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     kernels = [lk.tva_controls, lk.build_lists, lk.store_lists, sk.exact_step_inplace,
                lk.scatter_snapshot,
                lay.permute_columns, lay.permute_rows, lay.permute_rows_near, lay.reach_of,
-               ll.renumber, ll.spill_lists, lay.centred,
-               fk.to_frames, ek.bounding_box]
+               ll.renumber, ll.spill_lists, ll.seed_limits, lay.centred,
+               fk.to_frames, ek.bounding_box, tk.build, tk.nearest_rows]
     kernels += [fk.to_quaternions] if dim == 3 else []
     kernels += [gr.label_groups] if groups else []
     if noise:

@@ -284,8 +284,7 @@ class LargeTVA:
         search = TreeSearch(self.position, self.ids) if tree else None
         while True:
             if search is not None:
-                marked = search.store(store.lists, store.rel, store.span, self.tier, self.bound,
-                                      gk.n_chunks(n))
+                marked = search.store(store, self.tier, self.bound, gk.n_chunks(n), same)
             else:
                 stamp = self.expire.view(np.int32) if n < 2**31 else np.empty(0, np.int32)
                 stamp.fill(-1)

@@ -69,6 +69,33 @@ def encode(lists, rel, span, i, slots, r):
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
+def seed_limits(rows, position, lists, spill, spilled, rel, out):
+    """``out[b]``: the largest squared distance from slot ``rows[b]`` to the agents of its
+    list (``m`` distinct others, so its ``m``-th nearest is no farther), widened by the
+    relative 1e-14 that ``grid_kernels._take`` allows near ties; ``inf`` for a cold row."""
+    m = lists.shape[1]
+    d = position.shape[1]
+    for b in nb.prange(rows.shape[0]):
+        i = rows[b]
+        q = spill_row(lists, spilled, rel, i)
+        base = i if rel else 0
+        far = 0.0
+        for t in range(m):
+            j = lists[i, t] + base if q == -1 else (spill[q, t] if q >= 0 else -1)
+            if j < 0:
+                far = np.inf
+                break
+            dx = position[i, 0] - position[j, 0]
+            dy = position[i, 1] - position[j, 1]
+            d2 = dx * dx + dy * dy
+            if d == 3:
+                dz = position[i, 2] - position[j, 2]
+                d2 += dz * dz
+            far = max(far, d2)
+        out[b] = far * (1.0 + 1e-14)
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
 def spill_lists(rows, position, ids, cell_start, cell_items, cell_key, table, origin, dims,
                 inv_h, margin, spill):
     """The lists of the slots ``rows`` (s,) (those ``build_lists`` marked), searched cold

@@ -6,9 +6,13 @@ a sparse cluster's agent walk thousands of empty cells of the sparse (hashed) gr
 list: 10^5 agents in 20 clusters whose widths span two decades (``benchmarks/scale.py
 --layout mixed``, 2D) took 985 ms a rebuild on the grid, 10 us per agent against 0.36 us for
 the same number in equal clusters, and 10^6 of them 25 s. The KD-tree's search does not depend
-on the density: its lists are ``knn``'s, the same agents in the same order (ties by index),
-stored and bounded as ``build_lists`` stores its own (``large_kernels.store_lists``), and
-the rows that spill are taken from it too.
+on the density (``biosteer.neighbours.tree_kernels``, in numba: 1.7-3.6 us per agent for 10^5
+and 10^6 agents, 2D and 3D, uniform or mixed, against 4.1-8.6 us for scipy's cKDTree through
+``knn_rows``, which it replaced; same lists, same run, 2 threads; a rebuild's search starts
+within each row's last list, which takes it from 1.5-1.6 to 1.0-1.2 us in 2D and from 2.9-3.0
+to 1.9-2.0 us in 3D, 10^6 mixed agents): its lists are ``knn``'s,
+the same agents in the same order (ties by index), stored and bounded as ``build_lists``
+stores its own (``large_kernels.store_lists``), and the rows that spill are taken from it too.
 
 Which search builds the lists is measured, per engine (``SearchChoice``): a sparse grid whose
 rebuild took more than ``TREE_PRIOR_NS`` per agent (before its first, a cold search of a few
@@ -27,19 +31,16 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
-
-from biosteer.neighbours.knn import knn_rows
 
 #: the searches ``LargeTVA(list_search=...)`` accepts: measured, always the grid, always the tree
 LIST_SEARCHES = ("auto", "grid", "tree")
-#: wall ns per agent above which a sparse grid's rebuild hands over to the tree (the tree took
-#: 2.5-4.7 us per agent for 10^5 agents here, 2 threads; the grid 0.27-0.36 on uniform and
-#: equal clusters, 10 on mixed ones)
-TREE_PRIOR_NS = 5000.0
+#: wall ns per agent above which a sparse grid's rebuild hands over to the tree: above the
+#: slowest the tree took (1.7-3.6 us per agent for 10^5 and 10^6 agents, 2D and 3D, uniform
+#: and mixed, 2 threads; the grid 0.27-0.36 on uniform and equal clusters, 10 on mixed ones)
+TREE_PRIOR_NS = 4000.0
 #: tree rebuilds between two timings of the grid's sample
 GRID_RETRY = 8
-#: agents whose candidates are held at a time (20 int64 and 20 float64 each)
+#: agents whose lists (m slots each) are held at a time before they are stored
 TREE_BLOCK = 1 << 16
 #: rows ``grid_row_ns`` times the grid's search on
 SAMPLE_ROWS = 256
@@ -98,36 +99,68 @@ def grid_row_ns(grid: Any, position: NDArray[np.float64], ids: Any, m: int) -> f
 
 class TreeSearch:
     """The ``m`` nearest of slots, from a KD-tree of the flock (``position`` (n, d), slot
-    order; ``ids`` its agent indices, which break ties, as ``knn`` breaks them)."""
+    order; ``ids`` its agent indices, which break ties, as ``knn`` breaks them): the numba
+    tree of ``biosteer.neighbours.tree_kernels``."""
 
     def __init__(self, position: NDArray[np.float64], ids: Any) -> None:
-        n = position.shape[0]
+        from biosteer.neighbours import tree_kernels as tk
+
+        n, d = position.shape
         self.ids, self.position = ids, position
-        self.by_agent = np.empty_like(position)
-        self.by_agent[ids] = position
-        self.slot_of = np.empty(n, dtype=ids.dtype)
-        self.slot_of[ids] = np.arange(n, dtype=ids.dtype)
-        self.tree = cKDTree(self.by_agent)
+        self.levels = tk.depth_for(n)
+        nodes = (1 << (self.levels + 1)) - 1
+        self.order = np.empty(n, dtype=np.int64)
+        self.tpos = np.empty_like(position)
+        self.tids = np.empty(n, dtype=ids.dtype)
+        self.start = np.empty(nodes, dtype=np.int64)
+        self.stop = np.empty(nodes, dtype=np.int64)
+        self.low = np.empty((nodes, d))
+        self.high = np.empty((nodes, d))
+        tk.build(position, ids, self.levels, self.order, self.tpos, self.tids, self.start,
+                 self.stop, self.low, self.high)
+        self._at: Any = None
+
+    def _nearest(self, ats: Any, m: int, limits: Any = None) -> Any:
+        from biosteer.neighbours import grid_kernels as gk
+        from biosteer.neighbours import tree_kernels as tk
+
+        out = np.empty((ats.size, m), dtype=self.ids.dtype)
+        limits = np.empty(0) if limits is None else limits
+        tk.nearest_rows(ats, m, limits, self.levels, self.order, self.tpos, self.tids, self.start,
+                        self.stop, self.low, self.high, out, gk.n_chunks(ats.size))
+        return out
 
     def slots(self, rows: Any, m: int) -> Any:
         """(r, m) the ``m`` nearest slots of the slots ``rows`` (r,), sorted by (distance,
         agent index); the type of ``CandidateLists.store_marked``'s ``search``."""
-        index, _ = knn_rows(self.tree, self.by_agent, self.ids[rows], m, workers=-1)
-        return self.slot_of[index]
+        if self._at is None:  # each slot's tree position, once asked for
+            self._at = np.empty(self.order.size, dtype=np.int64)
+            self._at[self.order] = np.arange(self.order.size)
+        return self._nearest(self._at[np.asarray(rows)], m)
 
-    def store(self, lists: Any, rel: bool, span: int, tier: int, bound: Any, nchunk: int
-              ) -> int:
-        """Every slot's list of the ``m = lists.shape[1]`` nearest (``m <= n - 1``) and its
-        bounds, searched in blocks of slots (neighbours in space); returns the number of rows
-        marked for spilling, as ``large_kernels.build_lists`` does."""
+    def store(self, store: Any, tier: int, bound: Any, nchunk: int, warm: bool) -> int:
+        """Every slot's list of the ``m`` nearest (``m <= n - 1``) into ``store`` (a
+        ``CandidateLists``) and its bounds, searched in blocks of consecutive tree positions
+        (neighbours in space); returns the number of rows marked for spilling, as
+        ``large_kernels.build_lists`` does. ``warm``: the store holds the last lists
+        (renumbered to these slots): each row's search starts within the farthest agent of
+        its last list (a rebuild of 10^6 mixed agents: see the commit that added it)."""
         from biosteer.simulate import large_kernels as lk
+        from biosteer.simulate import large_list_kernels as ll
 
+        lists, rel = store.lists, store.rel
         n, m = lists.shape
         marked = 0
-        for s0 in range(0, n, TREE_BLOCK):
-            rows = np.arange(s0, min(n, s0 + TREE_BLOCK))
-            marked += int(lk.store_lists(rows, self.slots(rows, m), self.position, lists, rel,
-                                         span, tier, bound, nchunk))
+        limits = None
+        for t0 in range(0, n, TREE_BLOCK):
+            ats = np.arange(t0, min(n, t0 + TREE_BLOCK))
+            rows = self.order[ats]
+            if warm:  # read before the block's rows are written
+                limits = np.empty(ats.size)
+                ll.seed_limits(rows, self.position, lists, store.spill, store.spilled, rel,
+                               limits)
+            marked += int(lk.store_lists(rows, self._nearest(ats, m, limits), self.position,
+                                         lists, rel, store.span, tier, bound, nchunk))
         return marked
 
 
