@@ -37,26 +37,17 @@ def hard_flocks(n: int, d: int, rng: np.random.Generator) -> dict[str, np.ndarra
 
 
 @pytest.mark.parametrize("d", [2, 3])
-@pytest.mark.parametrize("levels", [None, 0, 3])
-def test_tree_finds_knns_neighbours(d: int, levels: int | None) -> None:
+@pytest.mark.parametrize("leaf", [None, 400, 50])
+def test_tree_finds_knns_neighbours(d: int, leaf: int | None) -> None:
     """The numba tree's m nearest of every slot are ``knn``'s, in its order (ties by agent
-    index), whatever the leaf size (the default, one leaf, leaves of ~n/8 agents)."""
-    from biosteer.neighbours import tree_kernels as tk
-
+    index), whatever the leaf size (the default, one leaf, 8 leaves of 50 agents)."""
     rng = np.random.default_rng(40 + d)
     n, m = 400, 11
     for name, by_agent in hard_flocks(n, d, rng).items():
         for dtype in (np.int64, np.int32):
             ids = rng.permutation(n).astype(dtype)  # slot s holds agent ids[s]
             position = np.ascontiguousarray(by_agent[ids])
-            search = TreeSearch(position, ids)
-            if levels is not None:  # the same tree, rebuilt with other leaves
-                search.levels = levels
-                nodes = (1 << (levels + 1)) - 1
-                search.start, search.stop = np.empty(nodes, np.int64), np.empty(nodes, np.int64)
-                search.low, search.high = np.empty((nodes, d)), np.empty((nodes, d))
-                tk.build(position, ids, levels, search.order, search.tpos, search.tids,
-                         search.start, search.stop, search.low, search.high)
+            search = TreeSearch(position, ids, leaf)
             rows = rng.permutation(n)[: n // 2]
             found = search.slots(rows, m)
             assert found.dtype == dtype

@@ -134,16 +134,11 @@ def build(position, ids, levels, order, tpos, tids, start, stop, low, high):
             stop[2 * u + 1] = mid
             start[2 * u + 2] = mid
             stop[2 * u + 2] = hi
+    # an inner node's box was taken before its split (the split moves agents only within
+    # it); the leaves' now
     first = (1 << levels) - 1
     for u in nb.prange(first, 2 * first + 1):
         _box(tpos, start[u], stop[u], low, high, u)
-    # the inner nodes' boxes again, now tight around what their halves hold
-    for level in range(levels - 1, -1, -1):
-        first = (1 << level) - 1
-        for u in nb.prange(first, 2 * first + 1):
-            for c in range(d):
-                low[u, c] = min(low[2 * u + 1, c], low[2 * u + 2, c])
-                high[u, c] = max(high[2 * u + 1, c], high[2 * u + 2, c])
     for t in nb.prange(n):
         tids[t] = ids[order[t]]
 

@@ -16,12 +16,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from biosteer.neighbours.grid_kernels import knn_range
+from biosteer.neighbours.grid_kernels import dist2, knn_range
 from biosteer.neighbours.numba_cache import configure_cache
 
 configure_cache()
 
 import numba as nb  # noqa: E402  (the cache folder must be set before numba is imported)
+
+#: work units of ``seed_limits`` (each holds one decoded row)
+SEED_CHUNKS = 256
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
@@ -73,26 +76,22 @@ def seed_limits(rows, position, lists, spill, spilled, rel, out):
     """``out[b]``: the largest squared distance from slot ``rows[b]`` to the agents of its
     list (``m`` distinct others, so its ``m``-th nearest is no farther), widened by the
     relative 1e-14 that ``grid_kernels._take`` allows near ties; ``inf`` for a cold row."""
-    m = lists.shape[1]
-    d = position.shape[1]
-    for b in nb.prange(rows.shape[0]):
-        i = rows[b]
-        q = spill_row(lists, spilled, rel, i)
-        base = i if rel else 0
-        far = 0.0
-        for t in range(m):
-            j = lists[i, t] + base if q == -1 else (spill[q, t] if q >= 0 else -1)
-            if j < 0:
-                far = np.inf
-                break
-            dx = position[i, 0] - position[j, 0]
-            dy = position[i, 1] - position[j, 1]
-            d2 = dx * dx + dy * dy
-            if d == 3:
-                dz = position[i, 2] - position[j, 2]
-                d2 += dz * dz
-            far = max(far, d2)
-        out[b] = far * (1.0 + 1e-14)
+    count = rows.shape[0]
+    nchunk = max(min(count, SEED_CHUNKS), 1)
+    per = (count + nchunk - 1) // nchunk
+    for ch in nb.prange(nchunk):
+        row = np.empty((1, lists.shape[1]), dtype=np.int64)
+        for b in range(ch * per, min(count, (ch + 1) * per)):
+            i = rows[b]
+            decode(lists, spill, spilled, rel, i, row, 0)
+            x2 = position[i, 2] if position.shape[1] == 3 else 0.0
+            far = 0.0
+            for j in row[0]:
+                if j < 0:
+                    far = np.inf
+                    break
+                far = max(far, dist2(position, j, position[i, 0], position[i, 1], x2))
+            out[b] = far * (1.0 + 1e-14)
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")

@@ -100,14 +100,16 @@ def grid_row_ns(grid: Any, position: NDArray[np.float64], ids: Any, m: int) -> f
 class TreeSearch:
     """The ``m`` nearest of slots, from a KD-tree of the flock (``position`` (n, d), slot
     order; ``ids`` its agent indices, which break ties, as ``knn`` breaks them): the numba
-    tree of ``biosteer.neighbours.tree_kernels``."""
+    tree of ``biosteer.neighbours.tree_kernels``, with at most ``leaf`` agents a leaf
+    (default ``tree_kernels.LEAF``)."""
 
-    def __init__(self, position: NDArray[np.float64], ids: Any) -> None:
+    def __init__(self, position: NDArray[np.float64], ids: Any, leaf: int | None = None
+                 ) -> None:
         from biosteer.neighbours import tree_kernels as tk
 
         n, d = position.shape
         self.ids, self.position = ids, position
-        self.levels = tk.depth_for(n)
+        self.levels = tk.depth_for(n, tk.LEAF if leaf is None else leaf)
         nodes = (1 << (self.levels + 1)) - 1
         self.order = np.empty(n, dtype=np.int64)
         self.tpos = np.empty_like(position)
