@@ -344,11 +344,11 @@ def test_rescues_and_rebuilds_stay_exact(d: int, offset: float) -> None:
 
 @pytest.mark.parametrize("d", [2, 3])
 def test_held_rows_keep_their_nearest_while_agents_pass_each_other(d: int) -> None:
-    """A row ranked whole is then trusted to hold its K nearest in its first K entries and
-    its (K+1)-th next, unranked, until the agents could have closed the gap after the K-th or
-    the (K+1)-th: fast agents in random directions (each step 0.4-1.6 % of the spacing) make
-    those promises expire all the time, and every step's neighbours are still the
-    reference's (the record ranks a held row's K for itself)."""
+    """A row ranked whole is then trusted to hold its K nearest in its first K entries,
+    unranked, until the agents could have closed the gap after the K-th: fast agents in
+    random directions (each step 0.4-1.6 % of the spacing) make those promises expire all
+    the time, and every step's neighbours are still the reference's (the record ranks a
+    held row's K for itself)."""
     rng = np.random.default_rng(10 + d)
     n, k = 400, 4
     initial = AgentState(rng.uniform(0, 8, (n, d)), random_frames(n, d, rng),
@@ -367,6 +367,42 @@ def test_held_rows_keep_their_nearest_while_agents_pass_each_other(d: int) -> No
             held += int(before.sum())
             expired += int((~before).sum())
     assert held > 3 * n and expired > 5 * n  # both paths taken, many times
+
+
+def test_a_held_row_that_falls_back_takes_its_k_plus_1_th_now() -> None:
+    """A held row is only promised its K nearest, not its (K+1)-th. Agent 0 (K = 2) sits
+    between two clusters that are each other's images under a half turn about it, so its two
+    nearest (A, A') have opposite velocities, bit for bit, and Algorithm 1 falls back, every
+    step, to the third. That one is c' (by index) while agent 0 is on the clusters' axis and c
+    once it has moved off it, while the gap after its second nearest (0.3 m) holds the row
+    for ~18 steps: the third must be taken from the row ranked now, not from its entry K."""
+    cluster = np.array([[2.0, 0.0], [2.3, 0.1], [2.8, -0.15]])
+    rng = np.random.default_rng(5)
+    far = rng.uniform(40.0, 50.0, (200, 2))  # a flock of its own: the grid and its promises
+    # 0: agent 0; 1, 2: c', A'; 3, 4: A, c; 5, 6: e, e'
+    position = np.vstack([[0.0, 0.0], -cluster[1], -cluster[0], cluster[0], cluster[1],
+                          cluster[2], -cluster[2], far])
+    heading = np.concatenate([[np.pi / 2, 0.1 + np.pi, np.pi, 0.0, 0.1, -0.2, -0.2 + np.pi],
+                              rng.uniform(-np.pi, np.pi, 200)])
+    speed = np.concatenate([[0.05], np.full(6, 0.1), np.full(200, 0.1)])
+    initial = AgentState(position, frames_from_headings(heading), speed)
+    params = TVAParams(k=2, mu=1.0)
+    engine = LargeTVA(initial, params, 0.04)
+    held_and_fell_back, thirds = 0, set()
+    for _ in range(40):
+        before = engine.expire > engine.strays.travel
+        engine.compute_controls(keep=True)
+        state, controls = engine.snapshot(groups=False)
+        used = controls.diagnostics["neighbours"].values[0]
+        index, _ = knn(state.position, 3)
+        assert used.tolist() == index[0].tolist()  # A, A' (either order), then the third
+        if before.shape == (engine.n,) and before[engine.slot_of()[0]]:
+            held_and_fell_back += 1
+        thirds.add(int(used[2]))
+        engine.advance()
+    assert thirds == {1, 4} and held_and_fell_back > 20
+    ref = simulate(make_tva(params), initial, dt=0.04, steps=40, record_every=4)
+    assert_agree(ref, run_large_tva(initial, params, dt=0.04, steps=40, record_every=4))
 
 
 @pytest.mark.parametrize("d", [2, 3])

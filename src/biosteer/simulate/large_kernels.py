@@ -182,6 +182,19 @@ def _rank(d2s, sl, ids, lo, hi):
     return moved
 
 
+@nb.njit(cache=True, error_model="numpy")
+def _rank_tier(lists, spill, q, i, base, tier, x0, x1, x2, position, d2s, sl, ids):
+    """Row ``i``'s first ``tier`` entries ranked by (distance, id) into ``d2s`` and ``sl``,
+    and kept in that order (rare: a held row that falls back, see ``tva_controls``)."""
+    ordered = _row_distances(lists, spill, q, i, base, 0, tier, x0, x1, x2, position, d2s, sl)
+    if not ordered and _rank(d2s, sl, ids, 1, tier):
+        for t in range(tier):
+            if q < 0:
+                lists[i, t] = sl[t] - base
+            else:
+                spill[q, t] = sl[t]
+
+
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, bound, ref,
                  centre, shift, dmax, slop,
@@ -210,12 +223,14 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
         dmax``. slop : float, m, absolute rounding allowance.
     expire : (n,) float32, m, or empty: a row with ``travel < expire[i]`` holds the K
         nearest of its first ``tier`` in its first K entries (in its last ranking's order,
-        which Algorithm 1 sums in) and the (K+1)-th next, so it is not ranked: only the
-        (K+1)-th's distance is taken, to prove the tier. ``travel`` (m) adds up, over the
-        steps since the lists were built, the farthest any agent can move in a step; no
-        distance changes by more than twice that, so gaps ``g`` after the K-th and after
-        the (K+1)-th hold while travel grows by less than ``g / 4``. Written for every row
-        that was ranked whole (0 where nothing can be promised).
+        which Algorithm 1 sums in), so it is not ranked: only the distance of its entry K
+        (its (K+1)-th then, an agent of the tier farther than all K now) is taken, to prove
+        that no agent beyond the tier is nearer. ``travel`` (m) adds up, over the steps
+        since the lists were built, the farthest any agent can move in a step; no distance
+        changes by more than twice that, so a gap ``g`` after the K-th holds while travel
+        grows by less than ``g / 4``. A held row whose K neighbours' velocities vanish
+        (Algorithm 1's fallback needs the (K+1)-th itself) is ranked after all. Written for
+        every row that was ranked whole (0 where nothing can be promised).
     k : int, K; mu : float, 1/s; tol : float, Algorithm 1's relative tolerance.
     cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin : the grid of
         ``ref`` (dense or sparse, see ``biosteer.neighbours.grid_kernels``), searched for
@@ -314,15 +329,13 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                     ranked = hi if proven else -1
                     break
             if holds and ranked != kq:
-                # ranked whole (the first tier sorted): hold the first K + 1 while the gaps
-                # after the K-th and the (K+1)-th allow; nothing after a search of the whole
-                # list or the grid (the tier in ``lists`` is then not the nearest)
+                # ranked whole (the first tier sorted): hold the first K while the gap after
+                # the K-th allows; nothing after a search of the whole list or the grid (the
+                # tier in ``lists`` is then not the nearest)
                 promise = 0.0
                 if ranked == tier:
-                    r_k = math.sqrt(d2s[kq - 1])
-                    r_far = math.sqrt(d2s[kq])
-                    gap = min(r_k - math.sqrt(d2s[kq - 2]), r_far - r_k)
-                    gap -= 2.0 * slop + 1e-12 * r_far
+                    r_out = math.sqrt(d2s[kq - 1])
+                    gap = r_out - math.sqrt(d2s[kq - 2]) - (2.0 * slop + 1e-12 * r_out)
                     if gap > 0.0:
                         promise = (travel + 0.25 * gap) * DOWN32
                 expire[i] = promise
@@ -362,6 +375,11 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                 if width == k:
                     fell_back = norm <= tol * scale
                     if fell_back and can_widen:
+                        if held and proven:
+                            # a held row's entry K is only farther than its K nearest: rank
+                            # the tier for the (K+1)-th (proven, as entry K was)
+                            _rank_tier(lists, spill, q, i, base, tier, x0, x1, x2, position,
+                                       d2s, sl, ids)
                         width = k + 1
                         continue
                 break
