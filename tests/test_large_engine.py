@@ -388,7 +388,7 @@ def test_a_held_row_that_falls_back_takes_its_k_plus_1_th_now() -> None:
     initial = AgentState(position, frames_from_headings(heading), speed)
     params = TVAParams(k=2, mu=1.0)
     engine = LargeTVA(initial, params, 0.04)
-    held_and_fell_back, thirds = 0, set()
+    held, thirds = 0, set()
     for _ in range(40):
         before = engine.expire > engine.strays.travel
         engine.compute_controls(keep=True)
@@ -397,10 +397,10 @@ def test_a_held_row_that_falls_back_takes_its_k_plus_1_th_now() -> None:
         index, _ = knn(state.position, 3)
         assert used.tolist() == index[0].tolist()  # A, A' (either order), then the third
         if before.shape == (engine.n,) and before[engine.slot_of()[0]]:
-            held_and_fell_back += 1
+            held += 1  # and fell back: used holds a third
         thirds.add(int(used[2]))
         engine.advance()
-    assert thirds == {1, 4} and held_and_fell_back > 20
+    assert thirds == {1, 4} and held > 20
     ref = simulate(make_tva(params), initial, dt=0.04, steps=40, record_every=4)
     assert_agree(ref, run_large_tva(initial, params, dt=0.04, steps=40, record_every=4))
 

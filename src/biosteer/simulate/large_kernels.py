@@ -182,17 +182,24 @@ def _rank(d2s, sl, ids, lo, hi):
     return moved
 
 
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _keep_ranked(lists, spill, q, i, base, hi, sl):
+    """The slots ``sl[:hi]`` written back as row ``i``'s first ``hi`` entries, wherever it
+    is kept (``q``: see ``spill_row``)."""
+    for t in range(hi):
+        if q < 0:
+            lists[i, t] = sl[t] - base
+        else:
+            spill[q, t] = sl[t]
+
+
 @nb.njit(cache=True, error_model="numpy")
 def _rank_tier(lists, spill, q, i, base, tier, x0, x1, x2, position, d2s, sl, ids):
     """Row ``i``'s first ``tier`` entries ranked by (distance, id) into ``d2s`` and ``sl``,
     and kept in that order (rare: a held row that falls back, see ``tva_controls``)."""
     ordered = _row_distances(lists, spill, q, i, base, 0, tier, x0, x1, x2, position, d2s, sl)
     if not ordered and _rank(d2s, sl, ids, 1, tier):
-        for t in range(tier):
-            if q < 0:
-                lists[i, t] = sl[t] - base
-            else:
-                spill[q, t] = sl[t]
+        _keep_ranked(lists, spill, q, i, base, tier, sl)
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
@@ -319,11 +326,7 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                                          d2s, sl)
                 moved = _rank(d2s, sl, ids, max(lo, 1), lo if ordered else hi)
                 if stage == 0 and moved:
-                    for t in range(hi):
-                        if q < 0:
-                            lists[i, t] = sl[t] - base
-                        else:
-                            spill[q, t] = sl[t]
+                    _keep_ranked(lists, spill, q, i, base, hi, sl)
                 proven = _proves(d2s[kq - 1], bound[i, stage], own, dmax, slop)
                 if proven or hi == m:
                     ranked = hi if proven else -1
