@@ -9,4 +9,8 @@ python3 -m venv .venv
 if [ -f scripts/system-deps.sh ]; then bash scripts/system-deps.sh; fi
 .venv/bin/ruff check .
 .venv/bin/mypy
-.venv/bin/pytest -q -m "slow or not slow" "$@"
+# two worker processes: half the suite waits on DDS peers, subprocesses and real-time loops
+# (one process: 27-29 min on this 2-core machine; two: 19 min, the same 1335 tests passing);
+# the DDS tests claim their domains by lock file and the rclpy venv is built under a lock, so
+# workers do not collide. `bash scripts/check.sh -n 0` runs it in this one process.
+.venv/bin/pytest -q -m "slow or not slow" -n 2 "$@"
