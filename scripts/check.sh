@@ -10,7 +10,9 @@ if [ -f scripts/system-deps.sh ]; then bash scripts/system-deps.sh; fi
 .venv/bin/ruff check .
 .venv/bin/mypy
 # two worker processes: half the suite waits on DDS peers, subprocesses and real-time loops
-# (one process: 27-29 min on this 2-core machine; two: 19 min, the same 1335 tests passing);
+# (one process: 27-29 min on this 2-core machine; two: 19-20 min, the same tests passing);
 # the DDS tests claim their domains by lock file and the rclpy venv is built under a lock, so
-# workers do not collide. `bash scripts/check.sh -n 0` runs it in this one process.
-.venv/bin/pytest -q -m "slow or not slow" -n 2 "$@"
+# workers do not collide. Tests marked `alone` check the load they make (a flood of junk
+# samples): they run after the others, in one process. `-n 0` runs everything in one process.
+.venv/bin/pytest -q -m "(slow or not slow) and not alone" -n 2 "$@"
+.venv/bin/pytest -q -m alone "$@" || [ $? -eq 5 ]  # 5: none selected

@@ -354,6 +354,7 @@ print("sent", sent, sent / (time.monotonic() - start), flush=True)
 
 
 @pytest.mark.slow
+@pytest.mark.alone  # beside another test worker the floods reached 3.3 k/s of the 4 k/s needed
 @pytest.mark.timeout(180)
 def test_genuine_poses_keep_flowing_under_a_flood_of_junk(tmp_path: Path, domain: int) -> None:
     """Two processes publish up to 30 k junk samples/s (as fast as Python writes on 2 cores)
