@@ -78,6 +78,31 @@ def test_unexpected_value_errors_are_one_line_unless_debugging(tmp_path, monkeyp
     assert isinstance(res.exception, ValueError)
 
 
+def test_figures_and_summary_of_a_store_are_read_without_distributed(tmp_path: Path):
+    # the CLI reads a few small slices of the store back; dask's default scheduler would
+    # import `distributed` (to look for a client) before the first of them
+    import subprocess
+    import sys
+
+    script = (
+        "import sys\n"
+        "from biosteer.cli import main\n"
+        "for args in sys.argv[1:3]:\n"
+        "    try:\n"
+        "        main(args.split())\n"
+        "    except SystemExit as done:\n"
+        "        assert done.code == 0, done.code\n"
+        "print('distributed' in sys.modules, 'dask' in sys.modules)\n"
+    )
+    store = tmp_path / "s.zarr"
+    run = f"run tva-flocking --set duration=1.0 --engine large --store {store}"
+    res = subprocess.run([sys.executable, "-c", script, run, f"plot {store}"],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "s-figures" / "trajectories.png").stat().st_size > 0
+    assert res.stdout.split("\n")[-2] == "False True", res.stdout
+
+
 def test_the_large_engine_from_the_cli_matches_the_exact_one(tmp_path):
     import numpy as np
 

@@ -42,6 +42,22 @@ def user_errors() -> Iterator[None]:
 
 
 @contextmanager
+def reads_in_this_thread() -> Iterator[None]:
+    """dask's synchronous scheduler while the CLI reads a result store back (opened lazily, on
+    dask): a few small slices need no thread pool, and dask first imports ``distributed`` to
+    look for a client, which alone takes longer than the reads. Given as the function, not
+    as ``"synchronous"``: dask looks for a client for any scheduler named by a string."""
+    if importlib.util.find_spec("dask") is None:
+        yield
+        return
+    import dask
+    from dask.local import get_sync
+
+    with dask.config.set(scheduler=get_sync):
+        yield
+
+
+@contextmanager
 def progress_bar(description: str, total: int) -> Iterator[Callable[[int, int], None]]:
     """A rich progress bar on stderr; yields ``update(done, total)``."""
     columns = (TextColumn("{task.description}"), BarColumn(),

@@ -11,6 +11,7 @@ from biosteer.cli.common import (
     check_toml_file,
     console,
     progress_bar,
+    reads_in_this_thread,
     require,
     stdout,
     summary_table,
@@ -103,8 +104,9 @@ def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figu
     folder.mkdir(parents=True, exist_ok=True)  # only for a run that ran: none left if refused
     path = store if store is not None else save_result(ds, folder / "result.nc")
     (folder / "scenario.toml").write_text(sc.to_toml())
-    written = [] if no_figures else save_run_figures(ds, folder)
-    console.print(summary_table(ds, f"{sc.name} ({steps} steps in {elapsed:.2f} s)"))
+    with reads_in_this_thread():
+        written = [] if no_figures else save_run_figures(ds, folder)
+        console.print(summary_table(ds, f"{sc.name} ({steps} steps in {elapsed:.2f} s)"))
     for item in [path, *written]:
         click.echo(str(item))
     if view or rrd is not None:
@@ -160,5 +162,7 @@ def plot_cmd(result: Path, out: Path | None) -> None:
             ds = load_result(result)
     folder = out if out is not None else (
         figures_folder(result) if result.is_dir() else result.parent)
-    for item in save_run_figures(ds, folder):
+    with reads_in_this_thread():
+        written = save_run_figures(ds, folder)
+    for item in written:
         click.echo(str(item))
