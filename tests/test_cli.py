@@ -100,7 +100,8 @@ def test_figures_and_summary_of_a_store_are_read_without_distributed(tmp_path: P
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "s-figures" / "trajectories.png").stat().st_size > 0
-    assert res.stdout.split("\n")[-2] == "False True", res.stdout
+    # the store was read through dask (so the check means something), without distributed
+    assert res.stdout.splitlines()[-1] == "False True", res.stdout
 
 
 def test_the_large_engine_from_the_cli_matches_the_exact_one(tmp_path):
