@@ -25,6 +25,7 @@ from test_ros_procs import (  # noqa: F401 - domain_fixture is the `domain` fixt
     domain_fixture,
     running,
     stop,
+    wait_for,
 )
 
 pytestmark = pytest.mark.slow
@@ -115,16 +116,17 @@ def test_rclpy_console_reads_deploys_notices_on_rosout(domain: int, tmp_path: Pa
     """deploy logs to /rosout as a ROS 2 node does: an rclpy subscriber (rqt_console's QoS)
     that joins after deploy started still gets its drivers' warning (transient local), then
     the e-stop it engages itself, as WARN lines under deploy's node name."""
-    import time
-
     from biosteer.runtime.deploy import DRIVER_WARNING
 
     lab = _lab(tmp_path, NAMES)
     args = [str(lab), "--set", f"dds.domain_id={domain}"]
+    deploy_log = tmp_path / "deploy.log"
     with running([BIOSTEER, "testbed", *args], domain, tmp_path / "tb.log"), \
             running([BIOSTEER, "deploy", *args, "--duration", "0", "--log", ""], domain,
-                    tmp_path / "deploy.log") as deploy:
-        time.sleep(3.0)  # deploy has connected and published its first line
+                    deploy_log) as deploy:
+        # its first tick comes after the warning went to /rosout (a fixed sleep was too
+        # short on a loaded machine: deploy then published after the listener joined)
+        wait_for(lambda: "tick 0," in deploy_log.read_text(), 60, "deploy's first tick")
         result = run_node("rclpy_rosout.py", domain, tmp_path, "biosteer_deploy", "6")
         code = stop(deploy, signal.SIGINT, timeout=20)
     text = (tmp_path / "deploy.log").read_text()
