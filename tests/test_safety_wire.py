@@ -280,13 +280,13 @@ def test_a_wall_clock_step_changes_nothing_on_cmd_vel(tmp_path: Path, domain: in
     assert "no fresh pose from any robot for 5 s" in text
     ds = load_result(out)
     _check_stops(ds)
-    # A schedule on the wall clock would skip 250 ticks at once on the +10 s step; load on
-    # this machine skips one or two at a time (6 in all once, beside another test worker).
-    # So the bound is on the longest skip, and on the total, well below the step's 250.
+    # A schedule on the wall clock would skip 250 ticks at once on the +10 s step (and go
+    # silent for 10 s on the -10 s one: the cmd_vel gap below). Load skips ticks too, a few
+    # at a time, many in all on a busy machine (one skip of 10 and 20 in all beside a compile
+    # in another worker), so only a skip of a second or more is the step's signature.
     skips = np.diff(np.rint(ds["time"].values / float(ds.attrs["dt"])).astype(int)) - 1
-    assert skips.max() <= 3, f"a skip of {skips.max()} ticks: the schedule broke at the step"
     assert int(ds.attrs["missed_ticks"]) == skips.sum()
-    assert skips.sum() <= 25, "more than 1 s of ticks missed: the schedule did not hold"
+    assert skips.max() < 25, f"a skip of {skips.max()} ticks: the schedule broke at the step"
     probe = read_probe(tmp_path / "probe.log")
     moving = probe[probe[:, 1] > 0]
     assert len(moving) > 250
