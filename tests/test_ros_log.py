@@ -65,6 +65,30 @@ def test_a_file_cut_anywhere_reads_up_to_its_last_chunk(tmp_path: Path) -> None:
     assert counts == sorted(counts) and counts[-1] >= 58
 
 
+def test_a_file_read_while_a_chunk_is_being_written_reads_up_to_the_chunk_before(
+        tmp_path: Path) -> None:
+    """A reader of a live log (a test polling deploy's, a viewer) can see the last chunk
+    whole in length but not yet in content: here its last 64 bytes are zeros. It reads what
+    a cut before them gives, and raises nothing (a zstd error did, in a clean-clone CI run)."""
+    path = tmp_path / "full.mcap"
+    size = _write(path, 60, flush_interval=1e-9)  # a chunk per tick
+    data = path.read_bytes()[:size]
+    part = tmp_path / "part.mcap"
+
+    def ticks(head: bytes) -> int:
+        part.write_bytes(head)
+        return len(read_ticks(part)[1])
+
+    # from the first chunk on (the header, schemas and metadata are written at the start)
+    first = next(cut for cut in range(64, size, 8) if ticks(data[:cut]) > 0)
+    torn = 0
+    for cut in range(first, size, max(1, size // 97)):
+        expected = ticks(data[:cut - 64])
+        assert ticks(data[:cut - 64] + bytes(64)) == expected, cut
+        torn += expected < ticks(data[:cut])
+    assert torn > 0  # some cuts tore a chunk that the intact file reads (9 of 97)
+
+
 def test_chunks_reach_the_file_every_flush_interval(tmp_path: Path) -> None:
     path = tmp_path / "live.mcap"
     log = McapLogger(path, NAMES, flush_interval=0.2)

@@ -226,7 +226,10 @@ class McapLogger:
 
 
 def _records(path: str | Path) -> Iterator[Any]:
-    """MCAP records of ``path`` in file order, stopping quietly at a truncated end."""
+    """MCAP records of ``path`` in file order, stopping quietly at a truncated end, or at a
+    chunk whose bytes are not all there yet (a live file, read while a chunk is written:
+    its compressed data does not decompress)."""
+    import zstandard
     from mcap.exceptions import McapError
     from mcap.stream_reader import StreamReader
 
@@ -234,7 +237,7 @@ def _records(path: str | Path) -> Iterator[Any]:
         reader = StreamReader(f, skip_magic=False, emit_chunks=False)
         try:
             yield from reader.records
-        except (McapError, EOFError, ValueError, OSError, struct.error):
+        except (McapError, EOFError, ValueError, OSError, struct.error, zstandard.ZstdError):
             return
 
 
