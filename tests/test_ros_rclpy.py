@@ -129,7 +129,7 @@ def test_rclpy_console_reads_deploys_notices_on_rosout(domain: int, tmp_path: Pa
         wait_for(lambda: "tick 0," in deploy_log.read_text(), 60, "deploy's first tick")
         result = run_node("rclpy_rosout.py", domain, tmp_path, "biosteer_deploy", "6")
         code = stop(deploy, signal.SIGINT, timeout=20)
-    text = (tmp_path / "deploy.log").read_text()
+    text = deploy_log.read_text()
     (tmp_path / "rosout.json").write_text(json.dumps(result, indent=1))
     assert code == 0, text[-2000:]
     lines = result["lines"]
