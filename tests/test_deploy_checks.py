@@ -86,5 +86,8 @@ def test_wait_bounds_the_wait_for_a_motion_capture_system(domain: int) -> None:
         spent[wait] = time.monotonic() - start
         assert done.returncode != 0
         assert "pose_source" in done.stderr and f"within {wait:g} s" in done.stderr, done.stderr
-    assert spent[1.0] < 6.0 and spent[8.0] > 8.0, spent
+    # each run also pays deploy's start-up (imports, DDS), seconds on a loaded machine: the
+    # 8 s wait lasts at least 8 s, and 7 s (here at least 4) longer than the 1 s one, which a
+    # fixed timeout, or one not bounded by --wait, would not
+    assert spent[8.0] > 8.0 and spent[8.0] - spent[1.0] > 4.0, spent
 

@@ -27,6 +27,23 @@ PATIENT = ["--lost-timeout", "30 s"]
 through stale poses (the watchdog stops the robots meanwhile)."""
 
 
+def longest_run(mask: np.ndarray) -> tuple[int, int]:
+    """``(start, end)`` of the longest run of True in a 1-D mask (end exclusive; (0, 0) if none)."""
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    if len(starts) == 0:
+        return 0, 0
+    k = int(np.argmax(ends - starts))
+    return int(starts[k]), int(ends[k])
+
+
+def test_longest_run_finds_the_longest_stretch() -> None:
+    mask = np.array([1, 0, 1, 1, 1, 0, 0, 1, 1, 0, 1], dtype=bool)
+    assert longest_run(mask) == (2, 5)
+    assert longest_run(np.ones(4, dtype=bool)) == (0, 4)
+    assert longest_run(np.zeros(4, dtype=bool)) == (0, 0)
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(150)
 def test_faulty_pose_stream_never_yields_nan_and_stops_only_the_blind_robot(
@@ -52,13 +69,16 @@ def test_faulty_pose_stream_never_yields_nan_and_stops_only_the_blind_robot(
     # stopped within 3 periods: any tick whose newest pose is older than 3 periods (plus the
     # tick that notices it) sends zero
     blind = age[:, p3] > 4 * PERIOD
-    assert blind.sum() >= 35, "the 2 s blackout of p3 should blind it for ~50 ticks"
     assert np.all(v[blind, p3] == 0.0) and np.all(w[blind, p3] == 0.0)
     assert np.all(~valid[blind, p3])
-    # and resumed after: p3 moves again, stopping afterwards only on the ticks where (with
-    # 30 % of its poses dropped) its own watchdog finds the pose stale, like every robot
-    last_blind = int(np.nonzero(blind)[0][-1])
-    after = slice(last_blind + 5, None)
+    # the blackout is p3's longest blind stretch; with 30 % of its poses dropped, four in a row
+    # (p = 0.008 a tick) blind it now and then too, before and after, even in the last ticks
+    start, end = longest_run(blind)
+    assert end - start >= 35, "the 2 s blackout of p3 should blind it for ~50 ticks"
+    # and resumed after: p3 moves again, stopping afterwards only on the ticks where its own
+    # watchdog finds the pose stale, like every robot (the blackout ends at 7 s of a 12 s run)
+    after = slice(end + 5, None)
+    assert len(v) - (end + 5) >= 50, f"the blackout ended {len(v) - end} ticks before the end"
     assert np.mean(v[after, p3] > 0) > 0.9
     np.testing.assert_array_equal(v[after, p3] == 0.0, ~valid[after, p3])
     # the other robots, with 30 % of their poses dropped, keep going nearly all the time and

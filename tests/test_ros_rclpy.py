@@ -144,7 +144,7 @@ def test_rclpy_console_reads_deploys_notices_on_rosout(domain: int, tmp_path: Pa
 
 
 SONAR_READER = """
-import json, math, sys, time
+import json, math, os, sys, time
 import numpy as np
 from biosteer.runtime import dds
 from biosteer.runtime.lab import load_lab
@@ -152,13 +152,15 @@ from biosteer.runtime.ros2_backend import Ros2Backend
 lab = load_lab(sys.argv[1], ["dds.domain_id=" + sys.argv[2]])
 dds.configure(lab.dds)
 backend = Ros2Backend(lab.robots[:1], lab.dds, n_sonar=4, estop_topic="")  # deploy's reader
-rows = []
-end = time.monotonic() + float(sys.argv[3])
-while time.monotonic() < end:
+print("reading", file=sys.stderr, flush=True)
+rows, polled = [], []
+end = time.monotonic() + 60.0
+while time.monotonic() < end and not os.path.exists(sys.argv[3]):
     row = backend.read_ranges()[0]
+    polled.append(time.monotonic())
     rows.append([float(v) if math.isfinite(v) else "inf" for v in row])
     time.sleep(0.04)
-print(json.dumps({"rows": rows}))
+print(json.dumps({"rows": rows, "polled": polled}))
 """
 
 
@@ -171,19 +173,32 @@ def test_biosteer_reads_the_sonar_of_a_ros2_robot(domain: int, tmp_path: Path) -
     from test_ros_procs import ROOT, dds_env
 
     lab = _lab(tmp_path, NAMES)  # K = 3 needs four robots; p1's sonar is read
+    done = tmp_path / "driver-done"
     with (tmp_path / "reader.log").open("w") as err:
         reader = subprocess.Popen([sys.executable, "-c", SONAR_READER, str(lab), str(domain),
-                                   "9"], env=dds_env(domain), stdout=subprocess.PIPE,
+                                   str(done)], env=dds_env(domain), stdout=subprocess.PIPE,
                                   stderr=err, text=True, cwd=ROOT)
+        wait_for(lambda: "reading" in (tmp_path / "reader.log").read_text(), 60,
+                 "the sonar reader")
         sent = run_node("rclpy_sonar.py", domain, tmp_path, "p1", "4", "5")
+        done.touch()
         out, _ = reader.communicate(timeout=30)
     assert reader.returncode == 0, (tmp_path / "reader.log").read_text()[-2000:]
-    rows = json.loads(out.strip().splitlines()[-1])["rows"]
+    got = json.loads(out.strip().splitlines()[-1])
+    rows, polled = got["rows"], np.asarray(got["polled"])
     assert isinstance(sent["sent"], int) and sent["sent"] >= 100, sent
+    assert isinstance(sent["first"], float) and isinstance(sent["last"], float), sent
     want = ["inf", *(float(np.float32(0.25 + 0.1 * k)) for k in (1, 2, 3))]
-    # ~5 s of the driver at 25 Hz polls: most rows show the whole ring, none anything else
-    assert sum(row == want for row in rows) >= 80, (sent, rows[::10])
+    whole = np.array([row == want for row in rows])
+    # none shows anything else than the ring, and from the first whole ring the reader saw (the
+    # two found each other) to the driver's last, the polls show the whole ring: discovery may
+    # take a while (0-1.1 s here, idle or beside two busy loops), but not half of the driver's 5 s
     assert all(v == "inf" or v in want for row in rows for v in row), rows[::10]
+    assert whole.any(), (sent, rows[::10])
+    seen = polled[np.argmax(whole)]
+    assert seen < sent["first"] + 2.5, (seen - sent["first"], sent)
+    span = (polled >= seen) & (polled <= sent["last"])
+    assert span.sum() >= 25 and whole[span].mean() >= 0.9, (whole[span].mean(), sent)
 
 
 @pytest.fixture(name="client", scope="module")

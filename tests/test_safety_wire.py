@@ -16,6 +16,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -231,10 +232,14 @@ def test_future_and_malformed_stamps_are_rejected_and_never_blind_the_watchdog(
     assert _rejections(ds, 3)["future_stamp"] == 1
     assert re.search(r"p1: pose stamps 3(599\.9|600\.0)\d* s ahead of this computer's clock",
                      text), text
-    # the genuine samples after the bad one keep flowing: the robots stay fresh and driven
-    valid = ds["pose_valid"].values
-    end = _kill_tick(ds)
-    assert np.mean(valid[end - 50:end - 1, :4]) > 0.9
+    # the genuine samples after the bad one keep flowing: the robots stay fresh and driven, as
+    # fresh as the four untouched ones in the same ticks (a test-bed starved of CPU makes every
+    # robot's poses late alike; a sticky rejection would make one robot's stale for good)
+    valid = np.asarray(ds["pose_valid"].values)[_kill_tick(ds) - 50:_kill_tick(ds) - 1]
+    untouched = float(np.mean(valid[:, 4:]))
+    assert untouched > 0.5, f"the untouched robots were fresh only {untouched:.0%} of the ticks"
+    assert np.all(np.mean(valid[:, :4], axis=0) >= untouched - 0.1), (
+        np.mean(valid, axis=0), untouched)
     _check_stops(ds)
     assert "p1: future_stamp 1" in text
 
@@ -270,7 +275,10 @@ def test_a_wall_clock_step_changes_nothing_on_cmd_vel(tmp_path: Path, domain: in
             running(cmd_probe(domain), domain, tmp_path / "probe.log"), \
             _running_env(argv, domain, log, env) as dep:
         wait_for(lambda: _ticks(mcap) > 50, 60, "ticks logged")
+        wait_for(lambda: np.any(read_probe(tmp_path / "probe.log")[:, 1] > 0), 30,
+                 "a moving cmd_vel probed")
         trigger.touch()
+        stepped_at = time.monotonic()
         started = _ticks(mcap)
         wait_for(lambda: _ticks(mcap) > started + 200, 90, "ticks past the clock step")
         stop(testbed, signal.SIGKILL)
@@ -289,7 +297,9 @@ def test_a_wall_clock_step_changes_nothing_on_cmd_vel(tmp_path: Path, domain: in
     assert skips.max() < 25, f"a skip of {skips.max()} ticks: the schedule broke at the step"
     probe = read_probe(tmp_path / "probe.log")
     moving = probe[probe[:, 1] > 0]
-    assert len(moving) > 250
+    # the robots were driven across the step: from before it until the test-bed died, 200 ticks
+    # (8 s on a monotonic schedule; skipped ticks only make it later) after it
+    assert moving[0, 0] < stepped_at < moving[-1, 0] - 7.5, (moving[[0, -1], 0], stepped_at)
     gaps = np.diff(moving[:, 0])
     # a wall-clock schedule went silent for 10 s (or quit at once): no gap of even 1 s
     assert gaps.max() < 1.0, f"cmd_vel gap of {gaps.max():.2f} s"

@@ -4,7 +4,8 @@ Run with the ROS 2 venv's Python: ``rclpy_sonar.py NAME N_SONAR SECONDS``. For S
 publishes, at 20 Hz per sonar, ``sensor_msgs/Range`` on ``/<NAME>/sonar`` (sensor-data QoS)
 with ``frame_id = "<NAME>/sonar_<k>"``, ``range = 0.25 + 0.1 k`` m (sonar 0 sees nothing:
 ``+inf``) and, where this distro's Range has it, ``variance = 0.01``. Prints one JSON line:
-how many it published, and whether the message type has ``variance`` (ROS 2 Kilted on).
+how many it published, the ``time.monotonic()`` of its first and last ring, and whether the
+message type has ``variance`` (ROS 2 Kilted on).
 """
 
 import json
@@ -24,8 +25,9 @@ def main() -> None:
     pub = node.create_publisher(Range, f"/{name}/sonar", qos_profile_sensor_data)
     has_variance = "variance" in Range.get_fields_and_field_types()
     sent = 0
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
+    first = time.monotonic()
+    end = first + seconds
+    while (last := time.monotonic()) < end:
         for k in range(n_sonar):
             msg = Range()
             msg.header.stamp = node.get_clock().now().to_msg()
@@ -38,7 +40,8 @@ def main() -> None:
             pub.publish(msg)
             sent += 1
         rclpy.spin_once(node, timeout_sec=0.05)
-    print(json.dumps({"sent": sent, "has_variance": has_variance}))
+    print(json.dumps({"sent": sent, "first": first, "last": last,
+                      "has_variance": has_variance}))
     node.destroy_node()
     rclpy.shutdown()
 
