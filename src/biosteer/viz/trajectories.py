@@ -41,12 +41,18 @@ def plot_trajectories(ds: xr.Dataset, ax: Any = None, max_agents: int = 60,
     extent = float(np.ptp(pos.reshape(-1, 2), axis=0).max()) or 1.0
     length = arrow_fraction * extent
     colours = agent_colours(len(chosen))
-    for j, colour in enumerate(colours):
-        ax.plot(pos[:, j, 0], pos[:, j, 1], "-", color=colour, lw=1.0)
-        for k in (0, -1):
-            ax.annotate("", xy=pos[k, j] + length * tan[k, j], xytext=pos[k, j],
-                        arrowprops={"arrowstyle": "->", "color": colour, "lw": 1.2})
-        ax.plot(pos[-1, j, 0], pos[-1, j, 1], "o", color=colour, ms=4)
+    # one artist for each kind (lines, arrows, dots), not three per agent: 120 arrow
+    # annotations took 1.4 s of the 2.0 s that drawing the README's million-agent figures took
+    from matplotlib.collections import LineCollection
+
+    ax.add_collection(LineCollection(list(np.moveaxis(pos, 1, 0)), colors=colours, lw=1.0))
+    ends = np.concatenate([pos[0], pos[-1]])
+    heads = length * np.concatenate([tan[0], tan[-1]])
+    ax.quiver(ends[:, 0], ends[:, 1], heads[:, 0], heads[:, 1], color=colours + colours,
+              angles="xy", scale_units="xy", scale=1.0, width=0.004, headwidth=4.0,
+              headlength=5.0, headaxislength=4.5, zorder=3)
+    ax.scatter(pos[-1, :, 0], pos[-1, :, 1], s=16, c=colours, zorder=4)
+    ax.update_datalim(pos.reshape(-1, 2))
     include_arrow_tips(ax, pos, tan, length)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
