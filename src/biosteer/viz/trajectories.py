@@ -73,9 +73,14 @@ def plot_trajectories_3d(ds: xr.Dataset, max_agents: int = 60) -> Any:
     n = ds.sizes["agent"]
     chosen = np.unique(np.linspace(0, n - 1, min(n, max_agents)).astype(int))
     pos = ds["position"].isel(agent=chosen).values
-    for j, colour in enumerate(agent_colours(len(chosen))):
-        ax.plot(pos[:, j, 0], pos[:, j, 1], pos[:, j, 2], "-", color=colour, lw=0.8)
-        ax.scatter(*pos[-1, j], color=colour, s=8)
+    colours = agent_colours(len(chosen))
+    # one artist for the lines and one for the dots, as in plot_trajectories
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    ax.add_collection(Line3DCollection(list(np.moveaxis(pos, 1, 0)), colors=colours, lw=0.8))
+    ax.scatter(pos[-1, :, 0], pos[-1, :, 1], pos[-1, :, 2], c=colours, s=8, depthshade=False)
+    flat = pos.reshape(-1, 3)
+    ax.auto_scale_xyz(flat[:, 0], flat[:, 1], flat[:, 2], had_data=True)  # as plot would
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
