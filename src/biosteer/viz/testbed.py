@@ -18,7 +18,7 @@ import numpy as np
 import xarray as xr
 
 from biosteer.viz.style import agent_colours, pyplot
-from biosteer.viz.trajectories import include_arrow_tips
+from biosteer.viz.trajectories import heading_arrows
 
 
 def k_switch_times(ds: xr.Dataset) -> list[float]:
@@ -49,15 +49,13 @@ def plot_testbed_trajectories(ds: xr.Dataset, ax: Any = None, *, show_predator: 
     t = ds["time"].values
     split = float(ds.attrs.get("first_perturbation", -1.0))
     cut = int(np.searchsorted(t, split)) if split >= 0 else 0
-    for j, colour in enumerate(agent_colours(pos.shape[1])):
+    colours = agent_colours(pos.shape[1])
+    for j, colour in enumerate(colours):
         if cut > 0:
             ax.plot(pos[: cut + 1, j, 0], pos[: cut + 1, j, 1], "--", color=colour, lw=1.0)
         ax.plot(pos[cut:, j, 0], pos[cut:, j, 1], "-", color=colour, lw=1.2)
-        for k in (0, -1):
-            ax.annotate("", xy=pos[k, j] + arrow_length * tan[k, j], xytext=pos[k, j],
-                        arrowprops={"arrowstyle": "->", "color": colour, "lw": 1.2})
         ax.plot(pos[-1, j, 0], pos[-1, j, 1], "o", color=colour, ms=4)
-    include_arrow_tips(ax, pos, tan, arrow_length)
+    heading_arrows(ax, pos, tan, arrow_length, colours)
     if show_predator and "predator_position" in ds:
         pp = ds["predator_position"].values
         ax.plot(pp[:, 0], pp[:, 1], ":", color="0.4", lw=1.0, label="predator")

@@ -19,6 +19,19 @@ def include_arrow_tips(ax: Any, pos: Any, tan: Any, length: float) -> None:
     ax.autoscale_view()
 
 
+def heading_arrows(ax: Any, pos: Any, tan: Any, length: float, colours: list[Any]) -> None:
+    """Initial and final heading arrows (``length`` m) of every agent of ``pos`` / ``tan``
+    (time, agent, >= 2), coloured as ``colours``, as one artist (a quiver): 120 arrow
+    annotations took 1.4 s of the 2.0 s that drawing the README's million-agent figures
+    took."""
+    ends = np.concatenate([pos[0], pos[-1]])[:, :2]
+    heads = length * np.concatenate([tan[0], tan[-1]])[:, :2]
+    ax.quiver(ends[:, 0], ends[:, 1], heads[:, 0], heads[:, 1], color=list(colours) * 2,
+              angles="xy", scale_units="xy", scale=1.0, width=0.004, headwidth=4.0,
+              headlength=5.0, headaxislength=4.5, zorder=3)
+    include_arrow_tips(ax, pos, tan, length)
+
+
 def plot_trajectories(ds: xr.Dataset, ax: Any = None, max_agents: int = 60,
                       arrow_fraction: float = 0.06) -> Any:
     """Trajectories in the x-y plane (metres): initial and final heading arrows, final dots.
@@ -41,19 +54,13 @@ def plot_trajectories(ds: xr.Dataset, ax: Any = None, max_agents: int = 60,
     extent = float(np.ptp(pos.reshape(-1, 2), axis=0).max()) or 1.0
     length = arrow_fraction * extent
     colours = agent_colours(len(chosen))
-    # one artist for each kind (lines, arrows, dots), not three per agent: 120 arrow
-    # annotations took 1.4 s of the 2.0 s that drawing the README's million-agent figures took
+    # one artist for each kind (lines, arrows, dots), not three per agent
     from matplotlib.collections import LineCollection
 
     ax.add_collection(LineCollection(list(np.moveaxis(pos, 1, 0)), colors=colours, lw=1.0))
-    ends = np.concatenate([pos[0], pos[-1]])
-    heads = length * np.concatenate([tan[0], tan[-1]])
-    ax.quiver(ends[:, 0], ends[:, 1], heads[:, 0], heads[:, 1], color=colours + colours,
-              angles="xy", scale_units="xy", scale=1.0, width=0.004, headwidth=4.0,
-              headlength=5.0, headaxislength=4.5, zorder=3)
     ax.scatter(pos[-1, :, 0], pos[-1, :, 1], s=16, c=colours, zorder=4)
     ax.update_datalim(pos.reshape(-1, 2))
-    include_arrow_tips(ax, pos, tan, length)
+    heading_arrows(ax, pos, tan, length, colours)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
