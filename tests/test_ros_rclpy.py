@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ros2_env import run_node
+from ros2_env import ros2_python, run_node
 from test_ros_bag import read_with_rosbags
 from test_ros_procs import (  # noqa: F401 - domain_fixture is the `domain` fixture
     BIOSTEER,
@@ -31,6 +31,15 @@ from test_ros_procs import (  # noqa: F401 - domain_fixture is the `domain` fixt
 pytestmark = pytest.mark.slow
 
 NAMES = ["p1", "p2", "p3", "p4"]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _ros2_venv() -> None:
+    """The ROS 2 venv exists before any test here starts biosteer's processes. Built inside
+    ``run_node`` (30-60 s: a clean clone's first rclpy test, or one waiting on the lock while
+    the other worker builds it), it kept a deploy started first waiting for poses past its
+    30 s, which failed the rclpy lab test in a clean-clone run."""
+    ros2_python()
 
 
 def _lab(tmp_path: Path, names: list[str]) -> Path:

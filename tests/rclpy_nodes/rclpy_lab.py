@@ -4,10 +4,12 @@ Run with the ROS 2 venv's Python: ``rclpy_lab.py NAMES POSE_QOS DRIVE_S``. For e
 name it publishes ``geometry_msgs/PoseStamped`` on ``/<name>/pose`` at 50 Hz
 (``POSE_QOS`` = ``reliable``: rclpy's default, reliable keep-last 10; ``best_effort``: the
 sensor-data profile), subscribes ``/<name>/cmd_vel`` (default QoS) and drives a unicycle with
-the ``Twist`` it receives. Once every robot has had a command it drives for DRIVE_S s, then
-publishes ``std_msgs/Bool`` true on ``/estop`` (reliable, transient local) and listens 2 s
-more. Prints one JSON line: polarization at the first command and before the e-stop, the
-commands received, the non-zero ones after the e-stop had 0.5 s to act.
+the ``Twist`` it receives. Once every robot has had a moving command (deploy's loop runs:
+the zero command deploy sends each robot before it has poses does not count) it drives for
+DRIVE_S s, then publishes ``std_msgs/Bool`` true on ``/estop`` (reliable, transient local) and
+listens 2 s more. Poses go out from the start until then (at most 60 s). Prints one JSON line:
+polarization at the first moving command and before the e-stop, the commands received, the
+non-zero ones after the e-stop had 0.5 s to act.
 """
 
 import json
@@ -36,6 +38,7 @@ def main() -> None:
     heading = [1.4 * math.sin(1.7 * i + 0.4) for i in range(n)]
     v, w = [0.0] * n, [0.0] * n
     got = [0] * n
+    moved = [False] * n
     after_estop = {"commands": 0, "non_zero": 0}
     estop_at = [math.inf]
 
@@ -47,6 +50,7 @@ def main() -> None:
         def take(msg: Twist) -> None:
             v[i], w[i] = msg.linear.x, msg.angular.z
             got[i] += 1
+            moved[i] = moved[i] or msg.linear.x != 0
             if time.monotonic() > estop_at[0] + 0.5:
                 after_estop["commands"] += 1
                 after_estop["non_zero"] += int(msg.linear.x != 0 or msg.angular.z != 0)
@@ -89,7 +93,7 @@ def main() -> None:
                 heading[i] = math.atan2(math.sin(heading[i] + w[i] * dt),
                                         math.cos(heading[i] + w[i] * dt))
             publish()
-        if first_cmd is None and all(got):
+        if first_cmd is None and all(moved):
             first_cmd, p0 = now, polarization()
             end = now + drive + 2.5
         if first_cmd is not None and now >= first_cmd + drive and math.isinf(estop_at[0]):
