@@ -235,7 +235,8 @@ def test_future_and_malformed_stamps_are_rejected_and_never_blind_the_watchdog(
     # the genuine samples after the bad one keep flowing: the robots stay fresh and driven, as
     # fresh as the four untouched ones in the same ticks (a test-bed starved of CPU makes every
     # robot's poses late alike; a sticky rejection would make one robot's stale for good)
-    valid = np.asarray(ds["pose_valid"].values)[_kill_tick(ds) - 50:_kill_tick(ds) - 1]
+    end = _kill_tick(ds)
+    valid = np.asarray(ds["pose_valid"].values)[end - 50:end - 1]
     untouched = float(np.mean(valid[:, 4:]))
     assert untouched > 0.5, f"the untouched robots were fresh only {untouched:.0%} of the ticks"
     assert np.all(np.mean(valid[:, :4], axis=0) >= untouched - 0.1), (

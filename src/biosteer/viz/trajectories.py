@@ -59,7 +59,6 @@ def plot_trajectories(ds: xr.Dataset, ax: Any = None, max_agents: int = 60,
 
     ax.add_collection(LineCollection(list(np.moveaxis(pos, 1, 0)), colors=colours, lw=1.0))
     ax.scatter(pos[-1, :, 0], pos[-1, :, 1], s=16, c=colours, zorder=4)
-    ax.update_datalim(pos.reshape(-1, 2))
     heading_arrows(ax, pos, tan, length, colours)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
