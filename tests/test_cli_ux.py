@@ -257,3 +257,25 @@ def test_a_sweep_over_a_testbed_scenario_says_it_runs_the_ideal_simulation(tmp_p
                     "--out", str(tmp_path / "out2"), "--no-figures"])
     assert plain.exit_code == 0, plain.output
     assert "[testbed]" not in plain.output
+
+
+# --- a store that is not one ----------------------------------------------------------------
+
+
+def test_run_refuses_a_store_path_that_would_replace_other_files(tmp_path: Path):
+    """--store names a folder the run replaces: a .nc name, a file, or a folder of other files
+    is refused in one line before the run starts (a file was refused only after it), and
+    nothing is touched."""
+    folder = tmp_path / "papers.zarr"
+    folder.mkdir()
+    (folder / "draft.tex").write_text("precious")
+    (tmp_path / "old.zarr").write_text("a file")
+    for store, said in ((tmp_path / "flock.nc", "is a folder named *.zarr"),
+                        (tmp_path / "old.zarr", "is a file, not a Zarr store"),
+                        (folder, "is not a Zarr store; writing the store would delete")):
+        line = one_line_error(invoke(["run", "tva-flocking", "--engine", "large", "--store",
+                                      str(store), *SHORT]))
+        assert line.startswith("Error: --store: ") and said in line, line
+    assert (folder / "draft.tex").read_text() == "precious"
+    assert (tmp_path / "old.zarr").read_text() == "a file"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.zarr", "papers.zarr"]

@@ -276,6 +276,40 @@ def test_zarr_recorder_validates(tmp_path: Path) -> None:
         ZarrRecorder(tmp_path / "x.zarr").finish({})
 
 
+def test_a_store_replaces_only_a_runs_store(tmp_path: Path) -> None:
+    """Writing a store replaces its folder: a run's store (finished or cut short) may be
+    replaced, nothing else is; refused at once, before a step is taken."""
+    from biosteer.config.errors import ConfigError
+
+    initial = flock(40, 2, seed=5)
+    params = TVAParams(k=3, mu=1.0)
+    with pytest.raises(ConfigError, match=r"^path: a Zarr store is a folder named \*\.zarr"):
+        ZarrRecorder(tmp_path / "run.nc")
+    (tmp_path / "file.zarr").write_text("not a store")
+    with pytest.raises(ConfigError, match="is a file, not a Zarr store"):
+        ZarrRecorder(tmp_path / "file.zarr")
+    notes = tmp_path / "notes.zarr"
+    notes.mkdir()
+    (notes / "keep.txt").write_text("precious")
+    with pytest.raises(ConfigError, match="is not a Zarr store; writing the store would delete"):
+        ZarrRecorder(notes)
+    # another kind of store: a sweep's results (no position array)
+    sweep = tmp_path / "sweep.zarr"
+    xr.Dataset({"done": ("run", np.zeros(3, dtype=bool))}).to_zarr(sweep, zarr_format=2)
+    with pytest.raises(ConfigError, match="is a Zarr store but not a run's"):
+        run_large_tva_to_zarr(initial, params, sweep, dt=0.04, steps=5)
+    assert (notes / "keep.txt").read_text() == "precious"
+    assert "done" in xr.open_zarr(sweep) and (tmp_path / "file.zarr").read_text() == "not a store"
+    # a run's store, and an empty folder, are replaced
+    store = tmp_path / "run.zarr"
+    first = run_large_tva_to_zarr(initial, params, store, dt=0.04, steps=5)
+    again = run_large_tva_to_zarr(flock(40, 2, seed=6), params, store, dt=0.04, steps=3)
+    assert first.sizes["time"] == 6 and again.sizes["time"] == 4
+    (tmp_path / "empty.zarr").mkdir()
+    assert run_large_tva_to_zarr(initial, params, tmp_path / "empty.zarr", dt=0.04,
+                                 steps=3).sizes["time"] == 4
+
+
 def test_hundred_thousand_agents(tmp_path: Path) -> None:
     """A 10^5-agent flock runs 20 steps, streams to Zarr, and its last neighbours are the
     reference's."""

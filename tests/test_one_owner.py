@@ -55,6 +55,7 @@ def test_every_result_carries_the_law_parameters_as_attributes():
     ({"groups": False}, ["--no-groups"]),
     ({"decimate": 3}, ["--decimate", "3"]),
     ({"engine": "large", "backend": "mujoco"}, ["--engine", "large", "--backend", "mujoco"]),
+    ({"engine": "large", "store": "x.nc"}, ["--engine", "large", "--store", "x.nc"]),
 ])
 def test_the_cli_refuses_run_options_in_plan_runs_words(kwargs, flags, tmp_path):
     """One owner for the run options that do not go together (``check_run_options``): the

@@ -56,8 +56,9 @@ def default_folder(name: str, store: Path | None) -> Path:
               help="large: the numba grid engine for big TVA and ISM flocks (same results to "
                    "round-off); always ideal agents, even for a scenario with a [testbed] table.")
 @click.option("--store", type=click.Path(path_type=Path), default=None,
-              help="With --engine large: stream the history to this Zarr store instead of "
-                   "OUT/result.nc.")
+              help="With --engine large: stream the history to this Zarr store (a folder "
+                   "X.zarr, replaced if it holds a run's store; anything else there is "
+                   "refused) instead of OUT/result.nc.")
 @click.option("--decimate", type=click.IntRange(min=1), default=1, show_default=True,
               help="With --store: keep every N-th agent's trajectory (Theta and polarization "
                    "stay per step for the whole flock).")

@@ -23,6 +23,7 @@ import numpy as np
 import xarray as xr
 from numpy.typing import NDArray
 
+from biosteer.config.errors import ConfigError
 from biosteer.geometry.state import AgentState
 from biosteer.laws.base import Controls, Diagnostic
 from biosteer.laws.tva import TVAParams
@@ -49,8 +50,33 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def check_store(path: str | os.PathLike[str], name: str = "path") -> Path:
+    """``path`` as the Zarr store a run may write, or ``ConfigError`` naming ``name``.
+
+    A run's store is a folder named ``*.zarr`` (so that no one takes it for the NetCDF file a
+    run without one writes, ``result.nc``), and writing it replaces that folder. So it must not
+    exist yet, or be empty, or hold a run's store already (a ``position`` array: a finished
+    run's, or one a crash cut short); never a file, another store (a sweep's results) or a
+    folder of other files, which the run would delete (and a file only after the whole run).
+    """
+    store = Path(path)
+    if store.suffix.lower() != ".zarr":
+        raise ConfigError(f"{name}: a Zarr store is a folder named *.zarr "
+                          f"(e.g. results/million.zarr), got {str(store)!r}")
+    if store.exists() and not store.is_dir():
+        raise ConfigError(f"{name}: {str(store)!r} is a file, not a Zarr store")
+    if store.is_dir() and any(store.iterdir()):
+        marked = (store / ".zgroup").is_file() or (store / "zarr.json").is_file()
+        if not (marked and (store / "position").is_dir()):
+            what = "a Zarr store but not a run's" if marked else "not a Zarr store"
+            raise ConfigError(f"{name}: {str(store)!r} is a folder that is {what}; writing "
+                              f"the store would delete what it holds: give a new path")
+    return store
+
+
 class ZarrRecorder:
-    """Append snapshots of a run to the Zarr store ``path`` (overwritten if it exists).
+    """Append snapshots of a run to the Zarr store ``path`` (replaced if it holds one; see
+    ``check_store`` for what it refuses).
 
     Parameters
     ----------
@@ -74,7 +100,7 @@ class ZarrRecorder:
             agents = np.asarray(agents, dtype=np.int64)
             if agents.ndim != 1 or agents.size == 0 or np.any(np.diff(agents) <= 0):
                 raise ValueError("agents: expected a non-empty, strictly increasing index list")
-        self.path = Path(path)
+        self.path = check_store(path)
         self.agent_stride, self.time_stride = int(agent_stride), int(time_stride)
         self.buffer_bytes = int(buffer_bytes)
         self._agents = agents

@@ -29,6 +29,7 @@ import xarray as xr
 
 from biosteer import __version__
 from biosteer.config.errors import ConfigError
+from biosteer.io.zarr_store import check_store
 from biosteer.laws.ism import ISMParams
 from biosteer.laws.tva import TVAParams
 from biosteer.robots.loop import TickRecord
@@ -104,11 +105,13 @@ OPTION_NAMES = {"engine": "engine", "backend": "backend", "store": "store",
 flags)."""
 
 
-def check_run_options(engine: str, backend: str, store: object, decimate: int, groups: bool,
+def check_run_options(engine: str, backend: str, store: str | os.PathLike[str] | None,
+                      decimate: int, groups: bool,
                       names: Mapping[str, str] = OPTION_NAMES) -> None:
-    """Refuse run options that are unknown or do not go together, whatever the scenario:
-    ``ConfigError`` naming the option as ``names`` spells it. ``backend`` is the one chosen
-    (``"ideal"`` for none), ``store`` None for none."""
+    """Refuse run options that are unknown or do not go together, whatever the scenario, and
+    a store the run must not write (``biosteer.io.zarr_store.check_store``): ``ConfigError``
+    naming the option as ``names`` spells it. ``backend`` is the one chosen (``"ideal"`` for
+    none), ``store`` None for none."""
     e, b, s, d, g = (names[key] for key in ("engine", "backend", "store", "decimate", "groups"))
     if engine not in ENGINES:
         raise ConfigError(f"{e}: must be one of {', '.join(ENGINES)}, got {engine!r}")
@@ -125,6 +128,8 @@ def check_run_options(engine: str, backend: str, store: object, decimate: int, g
         raise ConfigError(f"{b}: the large engine simulates ideal agents; drop {b}")
     if decimate != 1 and store is None:
         raise ConfigError(f"{d}: agent decimation needs a {s} ({e} large)")
+    if store is not None:
+        check_store(store, s)
 
 
 def plan_run(sc: Scenario, *, engine: str = "exact", backend: str | None = None,
