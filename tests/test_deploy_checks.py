@@ -91,3 +91,44 @@ def test_wait_bounds_the_wait_for_a_motion_capture_system(domain: int) -> None:
     # fixed timeout, or one not bounded by --wait, would not
     assert spent[8.0] > 8.0 and spent[8.0] - spent[1.0] > 4.0, spent
 
+
+
+def test_an_earlier_log_is_never_written_over(tmp_path: Path) -> None:
+    """A log path that holds a log (an MCAP file, a bag folder's storage file or metadata) is
+    refused before anything connects or moves, by the CLI (naming --log) and by ``deploy``
+    (naming log_path, or the lab's log.path); ``{time}`` gives each run a new name."""
+    import re
+
+    from biosteer.runtime.bag import new_log_path
+    from biosteer.runtime.mcap_log import McapLogger, log_to_dataset
+
+    lab = load_lab(LAB, ["duration=0.4"])
+    first = deploy(lab, backend=_kinematic(lab), log_path=tmp_path / "run.mcap")
+    kept = (tmp_path / "run.mcap").read_bytes()
+    bag = tmp_path / "bag"
+    deploy(lab, backend=_kinematic(lab), log_path=bag)
+    assert (bag / "bag_0.mcap").is_file() and (bag / "metadata.yaml").is_file()
+    for path in (tmp_path / "run.mcap", bag):
+        robots = _kinematic(lab)
+        with pytest.raises(ValueError, match=r"^log_path: .* holds a log already, which would"):
+            deploy(lab, backend=robots, log_path=path)
+        assert robots.now() == 0.0  # the simulated robots' clock never ran: nothing moved
+    with pytest.raises(ValueError, match=r"^log\.path: .* holds a log already"):
+        deploy(load_lab(LAB, ["duration=0.4", f'log.path="{tmp_path / "run.mcap"}"']),
+               backend=_kinematic(lab))
+    with pytest.raises(ValueError, match="holds a log already"):
+        McapLogger(tmp_path / "run.mcap", lab.names)  # the writer's own guard
+    start = time.monotonic()
+    result = CliRunner().invoke(main, ["deploy", str(LAB), "--duration", "2", "--log",
+                                       str(tmp_path / "run.mcap"), "--wait", "20 s"])
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    assert "Error: --log: " in result.output and "holds a log already" in result.output
+    assert time.monotonic() - start < 5.0  # refused before the 20 s wait for poses
+    assert (tmp_path / "run.mcap").read_bytes() == kept
+    assert log_to_dataset(tmp_path / "run.mcap").sizes["time"] == first.sizes["time"]
+    # {time}: the run's local start time, a log of its own for each run
+    named = new_log_path(tmp_path / "run-{time}.mcap", "log", now=0.0)
+    assert named.name == time.strftime("run-%Y%m%d-%H%M%S.mcap", time.localtime(0.0))
+    deploy(lab, backend=_kinematic(lab), log_path=tmp_path / "lab-{time}.mcap")
+    made = [p.name for p in tmp_path.iterdir() if p.name.startswith("lab-")]
+    assert len(made) == 1 and re.fullmatch(r"lab-\d{8}-\d{6}\.mcap", made[0]), made

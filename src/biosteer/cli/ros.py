@@ -77,8 +77,9 @@ def _viewer(names: Any, view: bool, rrd: Path | None) -> Any:
                    "long stopped it); every robot without one this long ends the run (exit 3).")
 @click.option("--log", "log_path", type=click.Path(path_type=Path), default=None,
               help="MCAP log of every tick: FILE.mcap, or a rosbag2 folder (a name without "
-                   ".mcap: DIR/DIR_0.mcap + metadata.yaml for `ros2 bag play`). Default: [log] "
-                   "path of the lab file; \"\" for none.")
+                   ".mcap: DIR/DIR_0.mcap + metadata.yaml for `ros2 bag play`); never over an "
+                   "earlier log, and {time} in it is the start time. Default: [log] path of the "
+                   "lab file; \"\" for none.")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Also save the run as a NetCDF results file.")
 @_VIEW
@@ -100,6 +101,7 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: str | None, wait
         require("--view / --rrd", "rerun")
     from biosteer.robots.safety import Shutdown
     from biosteer.runtime import dds
+    from biosteer.runtime.bag import new_log_path
     from biosteer.runtime.deploy import LostPoses, StoppedBeforeStart, deploy
     from biosteer.runtime.lab import load_lab
     from biosteer.runtime.lab_checks import check_lab
@@ -122,8 +124,10 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: str | None, wait
             raise ValueError(f"--wait: must be > 0 s, got {wait_s}")
         _writable("--out", out)
         chosen = spec.log.path if log_path is None else str(log_path)
-        mcap = Path(chosen) if chosen not in ("", ".") else None  # --log "": no log
-        _writable("--log", mcap)
+        mcap = None  # --log "": no log
+        if chosen not in ("", "."):
+            mcap = new_log_path(chosen, "--log" if log_path is not None else "log.path")
+            _writable("--log", mcap)
     until_stopped = (spec.duration if run_for is None else run_for) == 0
     dds.set_node(DEPLOY_NODE)
     viewer = _viewer(spec.names, view, rrd)

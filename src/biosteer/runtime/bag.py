@@ -9,15 +9,23 @@ writes one MCAP file (Foxglove, rosbags and recent rosbag2 read it as it is);
 ``run/run_0.mcap`` and, when the log is closed, ``run/metadata.yaml`` (format version 5, which
 rosbag2 from Humble on reads). A log cut short (SIGKILL) has no ``metadata.yaml``:
 ``ros2 bag reindex run`` rebuilds it, and ``log2nc`` reads the MCAP file either way.
+
+A log is never written over: ``new_log_path`` refuses a log path that holds a log already
+(before anything connects, so before any robot moves), and ``{time}`` in the path (the lab's
+``[log] path`` or ``--log``) is the run's local start time, so that one lab file gives each run
+a log of its own, as ``ros2 bag record`` names its bags.
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
 METADATA = "metadata.yaml"
 BAG_VERSION = 5
+#: in a log path: the run's local start time, ``YYYYmmdd-HHMMSS``
+TIME_FIELD = "{time}"
 
 
 def is_bag_directory(path: str | Path) -> bool:
@@ -29,6 +37,20 @@ def storage_file(directory: str | Path) -> Path:
     """The MCAP file inside the bag directory ``directory``: ``<dir>/<dir name>_0.mcap``."""
     folder = Path(directory)
     return folder / f"{folder.name}_0.mcap"
+
+
+def new_log_path(template: str | Path, name: str, now: float | None = None) -> Path:
+    """The log a run writes: ``template`` with ``{time}`` replaced by the local time ``now``
+    (default: now), or ``ValueError`` naming ``name`` when a log is there already (an MCAP file,
+    or a bag directory's storage file or ``metadata.yaml``): an earlier run's log, which would
+    be lost."""
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+    path = Path(str(template).replace(TIME_FIELD, stamp))
+    held = ((storage_file(path), path / METADATA) if is_bag_directory(path) else (path,))
+    if any(p.exists() for p in held):
+        raise ValueError(f"{name}: {str(path)!r} holds a log already, which would be lost; give "
+                         f"another path, or put {TIME_FIELD} in it for a new name each run")
+    return path
 
 
 def find_mcap(path: str | Path) -> Path:

@@ -22,6 +22,7 @@ import xarray as xr
 
 from biosteer.robots.protocol import EstopBackend, PoseBatch, RobotBackend, WallClockBackend
 from biosteer.robots.safety import SafeBackend
+from biosteer.runtime.bag import new_log_path
 from biosteer.runtime.lab import Lab, lab_attrs
 from biosteer.runtime.rosout import INFO, WARN
 from biosteer.simulate.engine import n_steps_for
@@ -198,7 +199,8 @@ def deploy(
         (the first signal ends the run after its tick and the run's Dataset is returned, its
         ``stopped_by`` attribute naming the signal; a second one raises ``Shutdown``; a first
         one before the first poses raises ``StoppedBeforeStart``).
-    log_path : MCAP file; None: ``lab.log.path``; "": no log.
+    log_path : MCAP file or rosbag2 folder, refused if it holds a log already (``{time}``: the
+        start time, see ``runtime.bag.new_log_path``); None: ``lab.log.path``; "": no log.
     backend : the robots; default ``Ros2Backend.from_lab(lab)`` (DDS configured from
         ``lab.dds``).
     viewer : optional ``RerunViewer`` that each tick is streamed to.
@@ -235,7 +237,9 @@ def deploy(
                              f"({lab.period:g} s); 0 runs until stopped")
         n_steps_for(run_for, lab.period)
     chosen = lab.log.path if log_path is None else str(log_path)
-    path = Path(chosen) if chosen not in ("", ".") else None
+    path = None
+    if chosen not in ("", "."):
+        path = new_log_path(chosen, "log.path" if log_path is None else "log_path")
     logger = None
     if path is not None:
         from biosteer.runtime.mcap_log import McapLogger

@@ -154,8 +154,9 @@ class EstopSpec:
 
 @dataclass(frozen=True)
 class LogSpec:
-    """The MCAP log of ``deploy``: ``path`` ("" = no log), chunks flushed every
-    ``flush_interval`` s (what a crash can lose)."""
+    """The MCAP log of ``deploy``: ``path`` ("" = no log; never written over, ``{time}`` the
+    run's start, see ``runtime.bag.new_log_path``), chunks flushed every ``flush_interval`` s
+    (what a crash can lose)."""
 
     path: str = ""
     flush_interval: float = field(default=0.5, metadata={"unit": TIME})

@@ -60,7 +60,8 @@ class McapLogger:
     Parameters
     ----------
     path : output file (``.mcap``), or a rosbag2 directory for a path without that suffix
-        (``<path>/<name>_0.mcap`` and, on ``close``, ``metadata.yaml``; ``runtime.bag``).
+        (``<path>/<name>_0.mcap`` and, on ``close``, ``metadata.yaml``; ``runtime.bag``); an
+        existing file is refused, never overwritten.
     names : robot names, in array order.
     flush_interval : s, chunks are closed and flushed at least this often.
     metadata : str -> str, stored as the ``biosteer`` metadata record (the LAB.toml text, ...).
@@ -86,7 +87,11 @@ class McapLogger:
         """The rosbag2 directory when ``path`` has no ``.mcap`` suffix (``runtime.bag``)."""
         self.path = storage_file(path) if self.bag is not None else Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: IO[bytes] = self.path.open("wb")
+        try:  # never over an earlier log (see ``runtime.bag.new_log_path``)
+            self._file: IO[bytes] = self.path.open("xb")
+        except FileExistsError:
+            raise ValueError(f"path: {str(self.path)!r} holds a log already, which would be "
+                             f"lost") from None
         self._writer = Writer(self._file, chunk_size=1 << 20, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library="biosteer")
         self.names = tuple(names)
