@@ -96,7 +96,8 @@ def test_wait_bounds_the_wait_for_a_motion_capture_system(domain: int) -> None:
 def test_an_earlier_log_is_never_written_over(tmp_path: Path) -> None:
     """A log path that holds a log (an MCAP file, a bag folder's storage file or metadata) is
     refused before anything connects or moves, by the CLI (naming --log) and by ``deploy``
-    (naming log_path, or the lab's log.path); ``{time}`` gives each run a new name."""
+    (naming log_path, or the lab's log.path), and so is an --out file that exists; ``{time}``
+    gives each run a new name."""
     import re
 
     from biosteer.runtime.bag import new_log_path
@@ -125,6 +126,12 @@ def test_an_earlier_log_is_never_written_over(tmp_path: Path) -> None:
     assert "Error: --log: " in result.output and "holds a log already" in result.output
     assert time.monotonic() - start < 5.0  # refused before the 20 s wait for poses
     assert (tmp_path / "run.mcap").read_bytes() == kept
+    (tmp_path / "old.nc").write_text("an earlier run's results")
+    result = CliRunner().invoke(main, ["deploy", str(LAB), "--duration", "2", "--log", "",
+                                       "--out", str(tmp_path / "old.nc"), "--wait", "20 s"])
+    assert result.exit_code == 2 and "Error: --out: " in result.output, result.output
+    assert "holds an earlier run's results" in result.output
+    assert (tmp_path / "old.nc").read_text() == "an earlier run's results"
     assert log_to_dataset(tmp_path / "run.mcap").sizes["time"] == first.sizes["time"]
     # {time}: the run's local start time, a log of its own for each run
     named = new_log_path(tmp_path / "run-{time}.mcap", "log", now=0.0)

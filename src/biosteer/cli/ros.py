@@ -7,6 +7,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -81,7 +82,8 @@ def _viewer(names: Any, view: bool, rrd: Path | None) -> Any:
                    "earlier log, and {time} in it is the start time. Default: [log] path of the "
                    "lab file; \"\" for none.")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Also save the run as a NetCDF results file.")
+              help="Also save the run as a NetCDF results file (never over an earlier one; "
+                   "{time} in it is the start time).")
 @_VIEW
 @_RRD
 def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: str | None, wait_s: str,
@@ -101,7 +103,7 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: str | None, wait
         require("--view / --rrd", "rerun")
     from biosteer.robots.safety import Shutdown
     from biosteer.runtime import dds
-    from biosteer.runtime.bag import new_log_path
+    from biosteer.runtime.bag import TIME_FIELD, new_log_path, with_start_time
     from biosteer.runtime.deploy import LostPoses, StoppedBeforeStart, deploy
     from biosteer.runtime.lab import load_lab
     from biosteer.runtime.lab_checks import check_lab
@@ -122,11 +124,18 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: str | None, wait
             raise ValueError(f"--lost-timeout: must be in (0, 600] s, got {lost_s}")
         if not wait > 0:
             raise ValueError(f"--wait: must be > 0 s, got {wait_s}")
+        started = time.time()  # {time} in --out and --log: one stamp for both
+        if out is not None:  # a robot run's results, which no rerun gives again
+            out = with_start_time(out, started)
+            if out.exists():
+                raise ValueError(f"--out: {str(out)!r} holds an earlier run's results, which "
+                                 f"would be lost; give another path, or put {TIME_FIELD} in it")
         _writable("--out", out)
         chosen = spec.log.path if log_path is None else str(log_path)
         mcap = None  # --log "": no log
         if chosen not in ("", "."):
-            mcap = new_log_path(chosen, "--log" if log_path is not None else "log.path")
+            mcap = new_log_path(chosen, "--log" if log_path is not None else "log.path",
+                                started)
             _writable("--log", mcap)
     until_stopped = (spec.duration if run_for is None else run_for) == 0
     dds.set_node(DEPLOY_NODE)

@@ -39,13 +39,19 @@ def storage_file(directory: str | Path) -> Path:
     return folder / f"{folder.name}_0.mcap"
 
 
+def with_start_time(template: str | Path, now: float | None = None) -> Path:
+    """``template`` with ``{time}`` replaced by the local time ``now`` (default: now),
+    ``YYYYmmdd-HHMMSS``."""
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+    return Path(str(template).replace(TIME_FIELD, stamp))
+
+
 def new_log_path(template: str | Path, name: str, now: float | None = None) -> Path:
     """The log a run writes: ``template`` with ``{time}`` replaced by the local time ``now``
     (default: now), or ``ValueError`` naming ``name`` when a log is there already (an MCAP file,
     or a bag directory's storage file or ``metadata.yaml``): an earlier run's log, which would
     be lost."""
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
-    path = Path(str(template).replace(TIME_FIELD, stamp))
+    path = with_start_time(template, now)
     held = ((storage_file(path), path / METADATA) if is_bag_directory(path) else (path,))
     if any(p.exists() for p in held):
         raise ValueError(f"{name}: {str(path)!r} holds a log already, which would be lost; give "
