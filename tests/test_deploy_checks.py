@@ -133,9 +133,33 @@ def test_an_earlier_log_is_never_written_over(tmp_path: Path) -> None:
     assert "holds an earlier run's results" in result.output
     assert (tmp_path / "old.nc").read_text() == "an earlier run's results"
     assert log_to_dataset(tmp_path / "run.mcap").sizes["time"] == first.sizes["time"]
+    # a log of no tick (a run that never started) is removed: it would refuse the same command
+    empty = McapLogger(tmp_path / "empty.mcap", lab.names)
+    empty.close()
+    folder = McapLogger(tmp_path / "empty-bag", lab.names)
+    folder.close()
+    assert not (tmp_path / "empty.mcap").exists() and not (tmp_path / "empty-bag").exists()
     # {time}: the run's local start time, a log of its own for each run
     named = new_log_path(tmp_path / "run-{time}.mcap", "log", now=0.0)
     assert named.name == time.strftime("run-%Y%m%d-%H%M%S.mcap", time.localtime(0.0))
     deploy(lab, backend=_kinematic(lab), log_path=tmp_path / "lab-{time}.mcap")
     made = [p.name for p in tmp_path.iterdir() if p.name.startswith("lab-")]
     assert len(made) == 1 and re.fullmatch(r"lab-\d{8}-\d{6}\.mcap", made[0]), made
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(60)
+def test_a_run_that_never_started_leaves_no_log_in_the_way(domain: int, tmp_path: Path) -> None:
+    """No poses within --wait (no test-bed on this domain): deploy fails and removes its log of
+    no tick, so the same command, once the poses come, is not refused for it."""
+    import subprocess
+
+    log = tmp_path / "run.mcap"
+    args = [BIOSTEER, "deploy", str(LAB), "--set", f"dds.domain_id={domain}", "--duration", "2",
+            "--wait", "1 s", "--log", str(log)]
+    for _ in range(2):
+        done = subprocess.run(args, capture_output=True, text=True, timeout=40,
+                              env=dds_env(domain), stdin=subprocess.DEVNULL)
+        assert done.returncode != 0 and "no pose from robots" in done.stderr, done.stderr
+        assert "holds a log already" not in done.stderr, done.stderr
+        assert not log.exists()

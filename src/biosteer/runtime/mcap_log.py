@@ -21,6 +21,7 @@ section (truncated at any byte) up to its last complete chunk.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import struct
@@ -86,6 +87,7 @@ class McapLogger:
         self.bag = Path(path) if is_bag_directory(path) else None
         """The rosbag2 directory when ``path`` has no ``.mcap`` suffix (``runtime.bag``)."""
         self.path = storage_file(path) if self.bag is not None else Path(path)
+        self._made = self.bag if self.bag is not None and not self.bag.exists() else None
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:  # never over an earlier log (see ``runtime.bag.new_log_path``)
             self._file: IO[bytes] = self.path.open("xb")
@@ -220,10 +222,19 @@ class McapLogger:
         self._last_flush = time.monotonic()
 
     def close(self) -> None:
-        """Write the summary section and close the file."""
+        """Write the summary section and close the file. A log of no tick (a run that never
+        started: no poses within the wait, a failed connection, a stop before the first poses)
+        is removed instead: it records nothing, and would refuse the same command again (an
+        earlier log is never written over)."""
         if not self._file.closed:
             self._writer.finish()
             self._file.close()
+            if self._sequence == 0:
+                self.path.unlink(missing_ok=True)
+                if self._made is not None:
+                    with contextlib.suppress(OSError):  # only the folder made for it, emptied
+                        self._made.rmdir()
+                return
             if self.bag is not None:
                 from biosteer.runtime.bag import write_metadata
 
