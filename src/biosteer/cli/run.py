@@ -64,7 +64,8 @@ def default_folder(name: str, store: Path | None) -> Path:
                    "stay per step for the whole flock).")
 @click.option("--no-groups", is_flag=True,
               help="With --engine large: skip labelling communication groups at each recorded "
-                   "step (for 1e6 agents 75-95 ms per record); no group / n_groups then.")
+                   "step (for 1e6 agents 40-80 ms per record on 2 cores); no group / "
+                   "n_groups then.")
 def run_cmd(scenario: str, overrides: tuple[str, ...], out: Path | None, no_figures: bool,
             view: bool, rrd: Path | None, backend: str | None, engine: str,
             store: Path | None, decimate: int, no_groups: bool) -> None:
