@@ -103,7 +103,7 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: str | None, wait
         require("--view / --rrd", "rerun")
     from biosteer.robots.safety import Shutdown
     from biosteer.runtime import dds
-    from biosteer.runtime.bag import TIME_FIELD, new_log_path, with_start_time
+    from biosteer.runtime.bag import TIME_FIELD, run_log_path, with_start_time
     from biosteer.runtime.deploy import LostPoses, StoppedBeforeStart, deploy
     from biosteer.runtime.lab import load_lab
     from biosteer.runtime.lab_checks import check_lab
@@ -131,12 +131,8 @@ def deploy_cmd(lab: Path, overrides: tuple[str, ...], duration: str | None, wait
                 raise ValueError(f"--out: {str(out)!r} holds an earlier run's results, which "
                                  f"would be lost; give another path, or put {TIME_FIELD} in it")
         _writable("--out", out)
-        chosen = spec.log.path if log_path is None else str(log_path)
-        mcap = None  # --log "": no log
-        if chosen not in ("", "."):
-            mcap = new_log_path(chosen, "--log" if log_path is not None else "log.path",
-                                started)
-            _writable("--log", mcap)
+        mcap = run_log_path(spec.log.path, log_path, "--log", started)  # --log "": None
+        _writable("--log", mcap)
     until_stopped = (spec.duration if run_for is None else run_for) == 0
     dds.set_node(DEPLOY_NODE)
     viewer = _viewer(spec.names, view, rrd)

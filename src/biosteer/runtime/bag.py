@@ -59,6 +59,16 @@ def new_log_path(template: str | Path, name: str, now: float | None = None) -> P
     return path
 
 
+def run_log_path(lab_path: str, given: str | Path | None, name: str,
+                 now: float | None = None) -> Path | None:
+    """The log a deploy writes: ``given`` (``name``: ``--log``, ``log_path``), else the lab's
+    ``[log] path`` (``log.path``); None for "" (no log); refused as ``new_log_path`` refuses."""
+    chosen = lab_path if given is None else str(given)
+    if chosen in ("", "."):
+        return None
+    return new_log_path(chosen, "log.path" if given is None else name, now)
+
+
 def find_mcap(path: str | Path) -> Path:
     """The MCAP file of a log given as a file or as a bag directory (ValueError naming the
     directory when it holds none)."""

@@ -22,7 +22,7 @@ import xarray as xr
 
 from biosteer.robots.protocol import EstopBackend, PoseBatch, RobotBackend, WallClockBackend
 from biosteer.robots.safety import SafeBackend
-from biosteer.runtime.bag import new_log_path
+from biosteer.runtime.bag import run_log_path
 from biosteer.runtime.lab import Lab, lab_attrs
 from biosteer.runtime.rosout import INFO, WARN
 from biosteer.simulate.engine import n_steps_for
@@ -236,10 +236,7 @@ def deploy(
             raise ValueError(f"duration: {run_for:g} s is shorter than one control period "
                              f"({lab.period:g} s); 0 runs until stopped")
         n_steps_for(run_for, lab.period)
-    chosen = lab.log.path if log_path is None else str(log_path)
-    path = None
-    if chosen not in ("", "."):
-        path = new_log_path(chosen, "log.path" if log_path is None else "log_path")
+    path = run_log_path(lab.log.path, log_path, "log_path")
     logger = None
     if path is not None:
         from biosteer.runtime.mcap_log import McapLogger
