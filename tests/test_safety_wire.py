@@ -375,9 +375,12 @@ print("sent", sent, sent / (time.monotonic() - start), flush=True)
 @pytest.mark.timeout(180)
 def test_genuine_poses_keep_flowing_under_a_flood_of_junk(tmp_path: Path, domain: int) -> None:
     """Two processes publish up to 30 k junk samples/s (as fast as Python writes on 2 cores)
-    on the pose topics; the readers' history (64 per robot, drained every tick) keeps the genuine
-    samples: the fresh-pose fraction stays above 80 % (measured 95-99.6 % on 2 shared cores,
-    where the missing part is the CPU the floods take, not lost samples)."""
+    on the pose topics; the readers' history (64 per robot, drained every tick, each sample
+    read from its CDR bytes) keeps the genuine samples: the fresh-pose fraction stays above
+    80 % (measured 93-98 % on 2 shared cores at 4.6-7.5 k/s, where the missing part is the CPU
+    the floods take from the test-bed), and 88-99 % of the junk is drained and counted.
+    With cyclonedds' own deserializer (~130 us a sample) a drain took ~80-280 ms: 83-87 %
+    fresh, 74 % in one CI run, half the junk lost to the full history, half the ticks missed."""
     mcap, out = tmp_path / "run.mcap", tmp_path / "run.nc"
     with running([BIOSTEER, "testbed", *lab_args(domain), "--duration", "120"], domain,
                  tmp_path / "testbed.log"), \
@@ -412,7 +415,9 @@ def test_genuine_poses_keep_flowing_under_a_flood_of_junk(tmp_path: Path, domain
                     f"stalled; fresh fraction {flood.mean():.3f}")
     assert flood.mean() > 0.8, f"fresh fraction {flood.mean():.3f}"
     rejected = _rejections(ds, 0)
-    assert rejected["reordered"] > 1000, "the junk is counted"
+    per_topic = sum(int(line.split()[1]) for line in sent) / 8
+    # drained, not pushed out of the history unread (measured 88-99 %; 52-58 % before)
+    assert rejected["reordered"] > 0.7 * per_topic, (rejected, per_topic)
     assert np.all(np.isfinite(ds["sent_forward_speed"].values))
 
 
@@ -441,3 +446,53 @@ def test_losing_one_robots_poses_is_reported_and_stops_only_that_robot(
     assert int(ds["watchdog_ticks"].values[2]) >= 60
     others = np.delete(np.arange(8), 2)
     assert np.mean(v[:, others] > 0) > 0.9
+
+
+MALFORMED = r"""
+import sys, time
+from cyclonedds._clayer import ddspy_write
+from biosteer.runtime import dds
+from biosteer.runtime.messages import Header, Pose, PoseStamped, Range, Time
+cfg = dds.DdsConfig.loopback(int(sys.argv[1]))
+pose = dds.writer(cfg, "/p1/pose", PoseStamped, dds.best_effort_qos())
+sonar = dds.writer(cfg, "/p1/sonar", Range, dds.best_effort_qos())
+time.sleep(1.0)  # discovery
+for _ in range(3):
+    header = Header(Time.from_seconds(time.time()), "p1/sonar_0")
+    # valid CDR whose frame_id starts with 0xff, which is not UTF-8 (Cyclone passes it on)
+    codes = [ddspy_write(w._ref, (lambda b: b[:16] + b"\xff" + b[17:])(msg.serialize()))
+             for w, msg in ((pose, PoseStamped(header, Pose())), (sonar, Range(header)))]
+    print(codes, flush=True)
+    time.sleep(0.3)
+print("done", flush=True)
+"""
+"""Writes three PoseStamped and three Range samples whose ``frame_id`` is not UTF-8."""
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_samples_that_hold_no_message_are_counted_and_stop_nothing(
+        tmp_path: Path, domain: int) -> None:
+    """A string that is not UTF-8 in a pose or sonar sample made cyclonedds' ``take`` raise
+    for the whole batch, and deploy stopped on the first one: now each is ``malformed``."""
+    mcap, out, log = tmp_path / "run.mcap", tmp_path / "run.nc", tmp_path / "deploy.log"
+    with running([BIOSTEER, "testbed", *lab_args(domain), "--duration", "120"], domain,
+                 tmp_path / "testbed.log"), \
+            running([BIOSTEER, "deploy", *lab_args(domain), "--duration", "0", "--log",
+                     str(mcap), "--out", str(out)], domain, log) as dep:
+        wait_for(lambda: _ticks(mcap) > 25, 60, "ticks logged")
+        writer = subprocess.run([sys.executable, "-c", MALFORMED, str(domain)],
+                                env=dds_env(domain), capture_output=True, text=True, timeout=60)
+        assert writer.stdout.count("[0, 0]") == 3 and "done" in writer.stdout, writer
+        after = _ticks(mcap)
+        wait_for(lambda: _ticks(mcap) > after + 25, 30, "ticks after the malformed samples")
+        assert dep.poll() is None, log.read_text()
+        stop(dep, signal.SIGINT)
+        assert dep.returncode == 0, log.read_text()
+    ds = load_result(out)
+    counts = _rejections(ds, 0)
+    assert counts["malformed"] == 3, counts
+    assert sum(counts.values()) == 3, counts  # none of them became a pose
+    assert ds["pose_rejections"].values[1:].sum() == 0
+    assert "p1: pose samples that hold no PoseStamped are rejected" in log.read_text()
+    assert ds["pose_valid"].values[-25:].mean() > 0.8

@@ -11,7 +11,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 REJECTION_CAUSES = ("non_finite", "bad_stamp", "bad_quaternion", "tilted", "outside_arena",
-                    "future_stamp", "reordered", "duplicate_stamp", "teleport", "foreign_writer")
+                    "future_stamp", "reordered", "duplicate_stamp", "teleport", "foreign_writer",
+                    "malformed")
 """Why a pose sample is rejected (the keys of ``PoseAudit.counts``)."""
 
 

@@ -347,6 +347,20 @@ def reader(config: DdsConfig, ros_topic: str, msg_type: type, qos: Any) -> Any:
                                                     Topic), qos=qos))
 
 
+def take_serialized(rd: Any, n: int) -> list[tuple[bytes, Any]]:
+    """Take up to ``n`` samples of the reader ``rd`` as (CDR bytes, ``SampleInfo``) pairs,
+    oldest first, without deserializing them (``biosteer.runtime.cdr`` reads the ones a
+    controller polls at rate). It is the call ``DataReader.take`` makes before it
+    deserializes every sample; ``tests/test_cdr.py`` checks it against ``take``."""
+    from cyclonedds._clayer import ddspy_take
+    from cyclonedds.core import DDSException, InstanceState, SampleState, ViewState
+
+    got = ddspy_take(rd._ref, SampleState.Any | ViewState.Any | InstanceState.Any, n)
+    if isinstance(got, int):
+        raise DDSException(got, f"Occurred while taking data in {rd!r}")
+    return list(got)
+
+
 _topics: dict[tuple[str, type], Any] = {}
 
 

@@ -26,12 +26,14 @@ from numpy.typing import NDArray
 from biosteer.robots.pose_audit import PoseAudit
 from biosteer.robots.protocol import AuditedSource, Command, PoseBatch
 from biosteer.robots.safety import SafetyLimits, TeleportGate, quaternion_problem
+from biosteer.runtime.cdr import PoseFields, pose_stamped, range_reading
 from biosteer.runtime.dds import (
     DdsConfig,
     best_effort_qos,
     latched_qos,
     reader,
     reliable_qos,
+    take_serialized,
     writer,
 )
 from biosteer.runtime.lab import Lab, RobotSpec
@@ -99,9 +101,11 @@ class DdsPoseSource:
     writer than the first one accepted, while that one is matched (``foreign_writer``: a
     second participant cannot steer a robot whose pose source runs): each is counted in
     ``audit`` and
-    dropped, so it never blocks the genuine samples that follow. With ``arrival_stamps`` a
-    pose is stamped when it is taken (for motion-capture computers whose clock is not
-    synchronised with this one) and header stamps are not checked.
+    dropped, so it never blocks the genuine samples that follow. Samples are read from their
+    CDR bytes (``biosteer.runtime.cdr``, 12-35x cheaper than cyclonedds' deserializer, so
+    junk costs little CPU); bytes that hold no ``PoseStamped`` are ``malformed``. With
+    ``arrival_stamps`` a pose is stamped when it is taken (for motion-capture computers whose
+    clock is not synchronised with this one) and header stamps are not checked.
     """
 
     def __init__(self, config: DdsConfig, topics: Sequence[str], depth: int = 64,
@@ -131,17 +135,22 @@ class DdsPoseSource:
     def latest(self) -> PoseBatch:
         """Take every waiting sample, check each, keep the newest accepted one per robot."""
         for i, rd in enumerate(self._readers):
-            for sample in rd.take(N=4 * self._depth):
-                if getattr(sample.sample_info, "valid_data", True):
-                    self._offer(i, sample, self.clock.now())
+            for data, info in take_serialized(rd, 4 * self._depth):
+                if not info.valid_data:
+                    continue
+                fields = pose_stamped(data)
+                if fields is None:
+                    self.audit.reject("malformed", i)
+                    self.audit.notice(f"malformed:{i}", f"{self.names[i]}: pose samples that "
+                                      "hold no PoseStamped are rejected")
+                    continue
+                self._offer(i, fields, info, self.clock.now())
         return PoseBatch(self._position.copy(), self._heading.copy(), self._stamp.copy(),
                          self._seen.copy())
 
-    def _offer(self, i: int, sample: Any, arrived: float) -> None:
-        p, q = sample.pose.position, sample.pose.orientation
-        content = (float(p.x), float(p.y), float(p.z), float(q.w), float(q.x), float(q.y),
-                   float(q.z))
-        sec, nanosec = int(sample.header.stamp.sec), int(sample.header.stamp.nanosec)
+    def _offer(self, i: int, f: PoseFields, info: Any, arrived: float) -> None:
+        content = (f.x, f.y, f.z, f.qw, f.qx, f.qy, f.qz)
+        sec, nanosec = f.sec, f.nanosec
         raw = sec + 1e-9 * nanosec
         if self._arrival:
             stamp = raw = arrived
@@ -178,25 +187,25 @@ class DdsPoseSource:
             problem = self._gate.check(i, np.asarray(content[:2]), self._position[i],
                                        float(self._stamp[i]), stamp)
         if problem is None:
-            problem = self._source_problem(i, sample, fresh=arrived - stamp <= LOCK_AGE)
+            problem = self._source_problem(i, info, fresh=arrived - stamp <= LOCK_AGE)
         if problem is not None:
             self.audit.reject(problem, i)
             return
         from biosteer.runtime.messages import quaternion_yaw
 
         self._position[i] = content[:2]
-        self._heading[i] = quaternion_yaw(q)
+        self._heading[i] = quaternion_yaw(f.orientation)
         self._stamp[i] = stamp
         self._raw[i] = raw
         self._content[i] = content
         self._seen[i] = True
 
-    def _source_problem(self, i: int, sample: Any, fresh: bool) -> str | None:
+    def _source_problem(self, i: int, info: Any, fresh: bool) -> str | None:
         """``"foreign_writer"`` for a sample from another writer than the one robot ``i``'s
         poses come from (the first whose fresh sample was accepted) while that one is still
         matched; None otherwise (a new writer takes over once the first has gone). A stale
         sample (older than ``LOCK_AGE`` on arrival) never makes its writer the source."""
-        handle = getattr(sample.sample_info, "publication_handle", None)
+        handle = getattr(info, "publication_handle", None)
         if handle is None:
             return None
         handle = int(handle) % 2**64
@@ -400,15 +409,16 @@ class Ros2Backend:
         n_sonar = self._ranges.shape[1]
         now = self.now()
         for i, rd in enumerate(self._sonar):
-            for sample in rd.take(N=64):
-                if not getattr(sample.sample_info, "valid_data", True):
+            for data, info in take_serialized(rd, 64):
+                sample = range_reading(data) if info.valid_data else None
+                if sample is None:  # no Range in the bytes (counted nowhere: no pose)
                     continue
-                k = _sonar_index(sample.header.frame_id)
+                k = _sonar_index(sample.frame_id)
                 if k is None or not 0 <= k < n_sonar:
                     continue
-                stamp = min(now, self.clock.to_mono(sample.header.stamp.to_seconds()))
+                stamp = min(now, self.clock.to_mono(sample.sec + 1e-9 * sample.nanosec))
                 if stamp >= self._range_stamp[i, k]:
-                    value = float(sample.range)
+                    value = sample.range
                     self._ranges[i, k] = value if math.isfinite(value) else np.inf
                     self._range_stamp[i, k] = stamp
         old = now - self._range_stamp > self._sonar_max_age
