@@ -13,7 +13,16 @@ import pytest
 from cyclonedds.idl._support import Endianness
 
 from biosteer.runtime import cdr
-from biosteer.runtime.messages import Header, Point, Pose, PoseStamped, Quaternion, Range, Time
+from biosteer.runtime.messages import (
+    Bool,
+    Header,
+    Point,
+    Pose,
+    PoseStamped,
+    Quaternion,
+    Range,
+    Time,
+)
 from test_ros_procs import dds_env, domain_fixture  # noqa: F401 - the `domain` fixture
 
 ENCODINGS = [(e, v2) for e in (Endianness.Little, Endianness.Big) for v2 in (False, True)]
@@ -165,3 +174,12 @@ def test_take_serialized_hands_over_what_take_deserializes(domain: int) -> None:
     assert res["n"] == [20, 20]
     assert all(res["same"]) and all(res["fields"]) and all(res["info"]), res
     assert res["empty"] == 0
+
+
+def test_bool_reads_as_cyclonedds_reads_it() -> None:
+    for endianness, v2 in ENCODINGS:
+        head = Bool(False).serialize(endianness=endianness, use_version_2=v2)[:4]
+        for byte in range(256):
+            data = head + bytes([byte]) + b"\0\0\0"
+            assert cdr.boolean(data) is Bool.deserialize(data).data
+    assert cdr.boolean(b"\0\x01\0\0") is None and cdr.boolean(b"\0\x02\0\0\x01") is None

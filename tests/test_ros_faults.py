@@ -239,17 +239,40 @@ from biosteer.runtime.messages import Bool
 cfg = dds.DdsConfig.loopback(int(sys.argv[1]))
 w = dds.writer(cfg, "/estop", Bool, dds.reliable_qos())  # ROS 2 default QoS: volatile
 time.sleep(1.0)  # discovery
-for _ in range(3):
+for _ in range(int(sys.argv[2])):
     w.write(Bool(True))
     time.sleep(0.05)
 print("done", flush=True)
 """
-"""``ros2 topic pub /estop std_msgs/msg/Bool '{data: true}'`` as a ROS 2 node sends it."""
+"""``ros2 topic pub [--once] /estop std_msgs/msg/Bool '{data: true}'`` as a ROS 2 node sends
+it (argv: domain, how many)."""
+
+FALSE_FLOOD = """
+import sys, time
+from biosteer.runtime import dds
+from biosteer.runtime.messages import Bool
+cfg = dds.DdsConfig.loopback(int(sys.argv[1]))
+w = dds.writer(cfg, "/estop", Bool, dds.reliable_qos())
+time.sleep(1.0)  # discovery
+start, sent = time.monotonic(), 0
+while time.monotonic() - start < float(sys.argv[2]):
+    for _ in range(100):
+        w.write(Bool(False))
+    sent += 100
+    time.sleep(0.0005)
+print(sent / (time.monotonic() - start), flush=True)
+"""
+"""``false`` on the e-stop topic as fast as one Python writer goes, for argv[2] s."""
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(180)
-def test_a_plain_ros2_publisher_engages_the_latched_estop(tmp_path: Path, domain: int) -> None:
+@pytest.mark.parametrize("flood", [False, True], ids=["alone", "among-a-flood-of-false"])
+def test_a_plain_ros2_publisher_engages_the_latched_estop(tmp_path: Path, domain: int,
+                                                          flood: bool) -> None:
+    """Three ``true`` from a volatile writer; or one among thousands of ``false`` a second
+    from another (the e-stop's best-effort reader kept 16 samples: a ``true`` read at most
+    1.6 ms after it arrived, at 10 k ``false``/s)."""
     import subprocess
     import sys
 
@@ -261,9 +284,18 @@ def test_a_plain_ros2_publisher_engages_the_latched_estop(tmp_path: Path, domain
             running([BIOSTEER, "deploy", *lab_args(domain), "--duration", "0", *PATIENT, "--log",
                      str(mcap), "--out", str(out)], domain, tmp_path / "deploy.log") as dep:
         wait_for(lambda: _ticks(mcap) > 25, 60, "ticks logged")
-        done = subprocess.run([sys.executable, "-c", PLAIN_TRUE, str(domain)],
+        falses = subprocess.Popen([sys.executable, "-c", FALSE_FLOOD, str(domain), "6"],
+                                  env=dds_env(domain), stdout=subprocess.PIPE, text=True) \
+            if flood else None
+        if falses is not None:
+            time.sleep(3.0)  # discovery, then 2 s of the flood
+        done = subprocess.run([sys.executable, "-c", PLAIN_TRUE, str(domain),
+                               "1" if flood else "3"],
                               env=dds_env(domain), capture_output=True, text=True, timeout=30)
         assert "done" in done.stdout, done.stderr
+        if falses is not None:
+            rate = float(falses.communicate(timeout=30)[0])
+            assert rate > 2000, f"{rate:.0f} false/s: too few to flood a 16-sample history"
         start = _ticks(mcap)
         wait_for(lambda: _ticks(mcap) > start + 40, 60, "ticks after the e-stop")
         stop(dep, signal.SIGINT)

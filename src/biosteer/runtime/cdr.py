@@ -1,4 +1,4 @@
-"""Decoders of the two messages a controller reads at rate, straight from their CDR bytes.
+"""Decoders of the messages a controller reads at rate, straight from their CDR bytes.
 
 ``geometry_msgs/PoseStamped`` (the motion-capture poses) and ``sensor_msgs/Range`` (the
 sonars) arrive at hundreds to thousands of samples a second, and anyone on the DDS domain can
@@ -11,6 +11,8 @@ whole batch on one sample whose ``frame_id`` is not UTF-8 (valid CDR otherwise, 
 passes on), which stopped ``deploy``. These decoders read the fixed layouts with ``struct``
 (4-9 us, 12-35x faster in the same runs), never raise, and return None for bytes that do not
 hold the message (a ``frame_id`` that is not UTF-8 included); the readers count those.
+``std_msgs/Bool`` (the e-stop) too: a flood of ``false`` must neither cost the CPU nor push a
+``true`` out of the e-stop readers' history before it is read.
 
 The encodings read are the two a ROS 2 type can arrive in: plain CDR (XCDR1, encapsulation
 ``00 00`` big-endian / ``00 01`` little-endian, 8-byte types aligned to 8) and plain XCDR2
@@ -128,3 +130,16 @@ def _text(raw: bytes) -> bool:
     except UnicodeDecodeError:
         return False
     return True
+
+
+def boolean(data: bytes) -> bool | None:
+    """The ``data`` of a serialized ``std_msgs/Bool`` (a byte other than 0 reads True, as
+    cyclonedds reads it); None where ``data`` holds none.
+
+    >>> from biosteer.runtime.messages import Bool
+    >>> boolean(Bool(True).serialize()), boolean(b"\\x00\\x01\\x00\\x00")
+    (True, None)
+    """
+    if len(data) < 5 or data[0] != 0 or data[1] not in _ENCAPSULATION:
+        return None
+    return data[4] != 0

@@ -310,10 +310,10 @@ def reliable_qos(depth: int = DEFAULT.depth) -> Any:
     return dds_qos(replace(DEFAULT, depth=depth))
 
 
-def latched_qos() -> Any:
-    """The e-stop's QoS (``qos.LATCHED``): reliable, transient local, keep-last 1 (a reader
-    created later gets the last value of every live writer)."""
-    return dds_qos(LATCHED)
+def latched_qos(depth: int = LATCHED.depth) -> Any:
+    """The e-stop's QoS (``qos.LATCHED``): reliable, transient local, keep-last ``depth`` (1:
+    a reader created later gets the last value of every live writer)."""
+    return dds_qos(replace(LATCHED, depth=depth))
 
 
 def best_effort_qos(depth: int = SENSOR_DATA.depth) -> Any:

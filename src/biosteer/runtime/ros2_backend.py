@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from biosteer.robots.pose_audit import PoseAudit
 from biosteer.robots.protocol import AuditedSource, Command, PoseBatch
 from biosteer.robots.safety import SafetyLimits, TeleportGate, quaternion_problem
-from biosteer.runtime.cdr import PoseFields, pose_stamped, range_reading
+from biosteer.runtime.cdr import PoseFields, boolean, pose_stamped, range_reading
 from biosteer.runtime.dds import (
     DdsConfig,
     best_effort_qos,
@@ -42,6 +42,9 @@ FloatArray = NDArray[np.float64]
 
 LOCK_AGE = 0.5
 """s, a pose sample older than this on arrival does not make its writer a robot's source."""
+
+ESTOP_DEPTH = 1024
+"""Samples each e-stop reader keeps between two polls (one tick: 25 k ``false``/s)."""
 
 EXIT_DDS_FAILURE = 4
 """Exit code of ``biosteer deploy`` when DDS fails mid-run (``DdsFailure``)."""
@@ -235,9 +238,11 @@ class Estop:
     """The latched e-stop of one controller.
 
     - ``true`` on ``topic`` (``std_msgs/Bool``) from any writer engages it at once: it is
-      read reliable + transient local (keep-last 1), so a controller started later sees the
-      value a live writer holds (``biosteer estop engage`` holds it until released), and
-      best effort + volatile, which matches every writer (``ros2 topic pub`` included);
+      read reliable + transient local, so a controller started later sees the value a live
+      writer holds (``biosteer estop engage`` holds it until released), and best effort +
+      volatile, which matches every writer (``ros2 topic pub`` included); both keep the last
+      ``ESTOP_DEPTH`` samples, read from their bytes, so a ``true`` is read even among
+      thousands of ``false`` a second;
     - a ``false`` on ``topic`` does not release it; only ``true`` on ``topic + "/release"``
       (reliable, volatile: ``biosteer estop release``) does, and only an e-stop engaged by a
       sample written before that release;
@@ -254,8 +259,8 @@ class Estop:
         self.clock = clock or ControllerClock()
         # transient local: the value a live writer holds; best effort + volatile: matches
         # every writer (a plain `ros2 topic pub /estop ...` is reliable and volatile)
-        self._engage = [reader(config, topic, Bool, latched_qos()),
-                        reader(config, topic, Bool, best_effort_qos(16))]
+        self._engage = [reader(config, topic, Bool, latched_qos(ESTOP_DEPTH)),
+                        reader(config, topic, Bool, best_effort_qos(ESTOP_DEPTH))]
         self._release = reader(config, release_topic(topic), Bool, reliable_qos())
         self._ready = self.clock.now() + settle
         self._heartbeat = heartbeat
@@ -270,20 +275,19 @@ class Estop:
         heartbeat."""
         now = self.clock.now()
         released = -math.inf
-        for sample in self._release.take(N=64):
-            if getattr(sample.sample_info, "valid_data", True) and sample.data:
-                released = max(released, float(sample.sample_info.source_timestamp))
+        for data, info in take_serialized(self._release, 64):
+            if info.valid_data and boolean(data):
+                released = max(released, float(info.source_timestamp))
         if released > -math.inf and self.latched:
             self.latched = False
             self.events.append("e-stop released")
-        for sample in [s for rd in self._engage for s in rd.take(N=64)]:
-            if not getattr(sample.sample_info, "valid_data", True):
-                continue
-            if sample.data and float(sample.sample_info.source_timestamp) > released:
+        for data, info in [s for rd in self._engage for s in take_serialized(rd, ESTOP_DEPTH)]:
+            value = boolean(data) if info.valid_data else None
+            if value and float(info.source_timestamp) > released:
                 if not self.latched:
                     self.events.append("e-stop engaged")
                 self.latched = True
-            elif not sample.data:
+            elif value is False:
                 self._last_false = now
         stale = self._heartbeat > 0 and now - self._last_false > self._heartbeat
         return self.latched or now < self._ready or stale
