@@ -115,5 +115,24 @@ def test_log2nc_command(tmp_path: Path) -> None:
     assert "25 ticks, 3 robots" in result.output
     ds = load_result(tmp_path / "run.nc")
     assert ds.sizes["time"] == 25
-    bad = CliRunner().invoke(main, ["log2nc", str(tmp_path / "run.nc")])
+    bad = CliRunner().invoke(main, ["log2nc", str(tmp_path / "run.nc"), "--out",
+                                    str(tmp_path / "other.nc")])
     assert bad.exit_code != 0 and "no biosteer ticks" in bad.output
+
+
+def test_log2nc_never_replaces_a_file(tmp_path: Path) -> None:
+    """``deploy --log run.mcap --out run.nc`` then ``log2nc run.mcap``: deploy's results
+    (with the safety audit the log lacks) stay as they were."""
+    from biosteer.cli import main
+
+    path, results = tmp_path / "run.mcap", tmp_path / "run.nc"
+    _write(path, 25)
+    results.write_bytes(b"deploy's results")
+    for argv in (["log2nc", str(path)], ["log2nc", str(path), "--out", str(results)]):
+        result = CliRunner().invoke(main, argv)
+        assert result.exit_code != 0
+        assert result.output.strip().splitlines()[-1].startswith("Error: --out: "), result.output
+        assert "would be lost" in result.output
+    assert results.read_bytes() == b"deploy's results"
+    again = CliRunner().invoke(main, ["log2nc", str(path), "--out", str(tmp_path / "b.nc")])
+    assert again.exit_code == 0, again.output

@@ -290,17 +290,22 @@ def testbed_cmd(lab: Path, overrides: tuple[str, ...], duration: str | None, vie
 @click.command("log2nc")
 @click.argument("log", type=click.Path(exists=True, path_type=Path))
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="NetCDF file (default: LOG with .nc).")
+              help="NetCDF file, new (default: LOG with .nc).")
 def log2nc_cmd(log: Path, out: Path | None) -> None:
     """Convert an MCAP log of `biosteer deploy` (complete or cut short; a file or a rosbag2
-    folder) to a results file."""
+    folder) to a results file. An existing file is never replaced: `deploy --log run.mcap
+    --out run.nc` writes the default name itself, with what the log lacks (the safety audit)."""
     require("log2nc", "mcap", "mcap_ros2")
     from biosteer.io.netcdf import save_result
     from biosteer.runtime.mcap_log import log_to_dataset
 
+    target = out if out is not None else log.with_suffix(".nc")
     with user_errors():
+        if target.exists():
+            raise ValueError(f"--out: {str(target)!r} exists (deploy's own results of this run, "
+                             "perhaps), which would be lost; give another path with --out")
         ds = log_to_dataset(log)
-    path = save_result(ds, out if out is not None else log.with_suffix(".nc"))
+    path = save_result(ds, target)
     click.echo(f"{ds.sizes['time']} ticks, {ds.sizes['agent']} robots -> {path}")
 
 
