@@ -163,3 +163,67 @@ def test_a_run_that_never_started_leaves_no_log_in_the_way(domain: int, tmp_path
         assert done.returncode != 0 and "no pose from robots" in done.stderr, done.stderr
         assert "holds a log already" not in done.stderr, done.stderr
         assert not log.exists()
+
+
+KILLED = """
+import os, sys, time
+from biosteer.runtime.mcap_log import McapLogger
+from biosteer.robots.protocol import Command, PoseBatch
+import numpy as np
+log = McapLogger(sys.argv[1], ["p1", "p2"], metadata={"lab": "x"})
+if sys.argv[2] == "tick":
+    poses = PoseBatch(np.zeros((2, 2)), np.zeros(2), np.zeros(2), np.ones(2, dtype=bool))
+    log.log_tick(time.time(), 0.0, poses, Command(np.zeros(2), np.zeros(2)), {}, 0.0, 0.0)
+    log.flush()
+print("open", flush=True)
+if sys.argv[3] == "kill":
+    os.kill(os.getpid(), 9)
+time.sleep(60)
+"""
+"""A process that opens a log (and logs one tick), then dies by SIGKILL or stays alive."""
+
+
+def test_only_the_log_of_a_dead_run_that_never_ticked_is_replaced(tmp_path: Path) -> None:
+    """SIGKILL before the first tick leaves the lab's metadata and no tick: the same --log is
+    then taken, not refused. Refused still: that log while its process lives (a deploy
+    waiting for poses), a log with a tick, an MCAP file of something else, a text file."""
+    import subprocess
+    import sys
+
+    from mcap.writer import Writer
+
+    from biosteer.runtime.bag import new_log_path
+    from biosteer.runtime.mcap_log import read_ticks
+
+    def opened(path: Path, tick: str, end: str) -> subprocess.Popen[str]:
+        proc = subprocess.Popen([sys.executable, "-c", KILLED, str(path), tick, end],
+                                stdout=subprocess.PIPE, text=True)
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "open"
+        return proc
+
+    dead = tmp_path / "dead.mcap"
+    opened(dead, "none", "kill").wait(10)
+    assert dead.stat().st_size > 0
+    assert new_log_path(dead, "--log") == dead and not dead.exists()
+    bag = tmp_path / "bag"
+    opened(bag, "none", "kill").wait(10)
+    assert new_log_path(bag, "--log") == bag and not (bag / "bag_0.mcap").exists()
+    live = opened(tmp_path / "live.mcap", "none", "sleep")
+    try:
+        with pytest.raises(ValueError, match=r"^--log: .* holds a log already"):
+            new_log_path(tmp_path / "live.mcap", "--log")
+    finally:
+        live.kill()
+        live.wait(10)
+    opened(tmp_path / "ticked.mcap", "tick", "kill").wait(10)
+    assert len(read_ticks(tmp_path / "ticked.mcap")[1]) == 1
+    with Path(tmp_path / "other.mcap").open("wb") as f:
+        other = Writer(f)
+        other.start(profile="ros2", library="someone else")
+        other.finish()
+    (tmp_path / "text.mcap").write_text("not a log")
+    for name in ("ticked.mcap", "other.mcap", "text.mcap"):
+        kept = (tmp_path / name).read_bytes()
+        with pytest.raises(ValueError, match=r"^--log: .* holds a log already"):
+            new_log_path(tmp_path / name, "--log")
+        assert (tmp_path / name).read_bytes() == kept

@@ -50,9 +50,15 @@ def new_log_path(template: str | Path, name: str, now: float | None = None) -> P
     """The log a run writes: ``template`` with ``{time}`` replaced by the local time ``now``
     (default: now), or ``ValueError`` naming ``name`` when a log is there already (an MCAP file,
     or a bag directory's storage file or ``metadata.yaml``): an earlier run's log, which would
-    be lost."""
+    be lost. The one log replaced is a run's that never started and whose process is gone
+    (``mcap_log.never_started``: metadata and no message), so a deploy killed before its
+    first tick does not refuse the same command."""
+    from biosteer.runtime.mcap_log import never_started
+
     path = with_start_time(template, now)
     held = ((storage_file(path), path / METADATA) if is_bag_directory(path) else (path,))
+    if held[0].exists() and not any(p.exists() for p in held[1:]) and never_started(held[0]):
+        held[0].unlink()
     if any(p.exists() for p in held):
         raise ValueError(f"{name}: {str(path)!r} holds a log already, which would be lost; give "
                          f"another path, or put {TIME_FIELD} in it for a new name each run")

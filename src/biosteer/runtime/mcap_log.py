@@ -22,6 +22,7 @@ section (truncated at any byte) up to its last complete chunk.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import math
 import struct
@@ -94,6 +95,7 @@ class McapLogger:
         except FileExistsError:
             raise ValueError(f"path: {str(self.path)!r} holds a log already, which would be "
                              f"lost") from None
+        fcntl.flock(self._file.fileno(), fcntl.LOCK_EX)  # a live log (``never_started``)
         self._writer = Writer(self._file, chunk_size=1 << 20, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library="biosteer")
         self.names = tuple(names)
@@ -331,6 +333,30 @@ def read_log(path: str | Path) -> TickLog:
     if "names" in meta:
         sizes["agent"] = len(json.loads(meta["names"]))
     return TickLog(meta, layout, sizes, ticks)
+
+
+def never_started(path: str | Path) -> bool:
+    """Whether ``path`` is a biosteer log that no process writes (its writer's lock is free)
+    and that holds no message: all a deploy killed (SIGKILL, power) before its first tick
+    leaves, which records nothing (or an empty file: killed before the log's first bytes).
+    False for anything else: a log with a tick, a live one, another MCAP file, a file that is
+    not MCAP."""
+    from mcap.records import Message, Metadata
+
+    try:
+        with Path(path).open("rb") as handle:
+            try:
+                fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                return False  # a live McapLogger holds it
+            ours = Path(path).stat().st_size == 0
+            for record in _records(path):
+                if isinstance(record, Message):
+                    return False
+                ours = ours or (isinstance(record, Metadata) and record.name == "biosteer")
+            return ours
+    except Exception:
+        return False
 
 
 def read_ticks(path: str | Path) -> tuple[dict[str, str], list[Any]]:
