@@ -355,3 +355,75 @@ def test_sonar_ranges_over_dds_trigger_the_avoidance_turn(tmp_path: Path, domain
     step = np.abs(np.diff(sent, axis=0))[valid[1:] & valid[:-1]]
     assert step.max() <= 2 * 0.3 / 0.33 * PERIOD + 1e-9
     assert np.any(np.abs(sent[triggered & valid]) > np.radians(45.0)), "reaches omega_sat"
+
+
+SONAR_WRITER = """
+import sys, time
+from biosteer.runtime import dds
+from biosteer.runtime.messages import Header, Range, Time
+cfg = dds.DdsConfig.loopback(int(sys.argv[1]))
+genuine, junk = (dds.writer(cfg, "/p1/sonar", Range, dds.best_effort_qos()) for _ in "gj")
+time.sleep(1.0)  # discovery
+old = Range(Header(Time.from_seconds(time.time() - 100.0), "p1/sonar_0"), 0, 0.5, 0.1, 5.0,
+            float("inf"))
+start, sent, next_ring = time.monotonic(), 0, 0.0
+while time.monotonic() - start < float(sys.argv[2]):
+    if time.monotonic() - start >= next_ring:  # the ring at 10 Hz: 0.5 m on every sonar
+        stamp = Time.from_seconds(time.time())
+        for k in range(8):
+            genuine.write(Range(Header(stamp, f"p1/sonar_{k}"), 0, 0.5, 0.1, 5.0, 0.5))
+        next_ring += 0.1
+    for _ in range(50):
+        junk.write(old)
+    sent += 50
+print(sent / (time.monotonic() - start), flush=True)
+"""
+"""p1's sonar ring at 10 Hz (0.5 m) from one writer, and junk stamped 100 s ago (nothing
+detected) as fast as Python writes from another, for argv[2] s."""
+
+SONAR_READER = """
+import json, sys, time
+import numpy as np
+from biosteer.runtime import dds
+from biosteer.runtime.lab import load_lab
+from biosteer.runtime.ros2_backend import Ros2Backend
+lab = load_lab(sys.argv[1], ["dds.domain_id=" + sys.argv[2]])
+dds.configure(lab.dds)
+backend = Ros2Backend(lab.robots, lab.dds, n_sonar=8, estop_topic="")
+print("ready", flush=True)
+time.sleep(3.0)  # discovery and the first rings
+seen = []
+for _ in range(100):  # 4 s of ticks
+    seen.append(float(np.mean(backend.read_ranges()[0] == np.float32(0.5))))
+    time.sleep(0.04)
+print(json.dumps(seen), flush=True)
+"""
+"""A controller's sonar reading of p1, tick by tick: the fraction of its 8 sonars at 0.5 m."""
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_a_flood_of_junk_on_a_robots_sonar_leaves_its_readings(domain: int) -> None:
+    """Junk on one robot's sonar topic pushed its genuine readings out of a 16-sample history
+    before they were read, and a sonar without a reading for 1 s reads as nothing detected:
+    under 13-14 k junk/s 0 % of the ring's readings were seen (deserialized by cyclonedds) and
+    39 % (read from their bytes); the readers keep ``DEPTH`` (1024) now: 100 % at 10-15 k/s."""
+    import json
+    import subprocess
+    import sys
+
+    from test_ros_procs import LAB, dds_env
+
+    reader = subprocess.Popen([sys.executable, "-c", SONAR_READER, str(LAB), str(domain)],
+                              env=dds_env(domain), stdout=subprocess.PIPE, text=True)
+    try:
+        assert reader.stdout is not None and reader.stdout.readline().strip() == "ready"
+        rate = float(subprocess.run([sys.executable, "-c", SONAR_WRITER, str(domain), "9"],
+                                    env=dds_env(domain), capture_output=True, text=True,
+                                    timeout=60).stdout)
+        seen = json.loads(reader.communicate(timeout=60)[0])
+    finally:
+        reader.kill()
+        reader.wait()
+    assert rate > 2000, f"{rate:.0f} junk/s: too few to flood a 16-sample history"
+    assert np.mean(seen) > 0.9, (np.mean(seen), rate)

@@ -375,7 +375,7 @@ print("sent", sent, sent / (time.monotonic() - start), flush=True)
 @pytest.mark.timeout(180)
 def test_genuine_poses_keep_flowing_under_a_flood_of_junk(tmp_path: Path, domain: int) -> None:
     """Two processes publish up to 30 k junk samples/s (as fast as Python writes on 2 cores)
-    on the pose topics; the readers' history (64 per robot, drained every tick, each sample
+    on the pose topics; the readers' history (1024 per robot, drained every tick, each sample
     read from its CDR bytes) keeps the genuine samples: the fresh-pose fraction stays above
     80 % (measured 93-98 % on 2 shared cores at 4.6-7.5 k/s, where the missing part is the CPU
     the floods take from the test-bed), and 88-99 % of the junk is drained and counted.

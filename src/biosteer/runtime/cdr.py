@@ -4,7 +4,7 @@
 sonars) arrive at hundreds to thousands of samples a second, and anyone on the DDS domain can
 add more. cyclonedds' own ``DataReader.take`` runs every sample through its IDL deserializer
 (50-140 us a sample on 2 shared cores), so a flood of junk that the pose checks reject on its
-stamp alone first took the controller's CPU: draining the 64 samples per robot of 8 robots
+stamp alone first took the controller's CPU: draining 64 samples per robot of 8 robots
 under 5-6 k junk samples/s took a median of 28-77 ms a tick, 190-280 ms at the 90th
 percentile, longer than a pose stays fresh (3 periods, 120 ms). And ``take`` raised for the
 whole batch on one sample whose ``frame_id`` is not UTF-8 (valid CDR otherwise, which Cyclone

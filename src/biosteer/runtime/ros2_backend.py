@@ -43,8 +43,10 @@ FloatArray = NDArray[np.float64]
 LOCK_AGE = 0.5
 """s, a pose sample older than this on arrival does not make its writer a robot's source."""
 
-ESTOP_DEPTH = 1024
-"""Samples each e-stop reader keeps between two polls (one tick: 25 k ``false``/s)."""
+DEPTH = 1024
+"""Samples each pose, sonar and e-stop reader keeps between two polls: a tick's worth at 25 k
+samples/s, so a flood on one topic does not push the genuine samples out before they are read
+(read from their bytes, ``biosteer.runtime.cdr``, they cost ~0.4-9 us each)."""
 
 EXIT_DDS_FAILURE = 4
 """Exit code of ``biosteer deploy`` when DDS fails mid-run (``DdsFailure``)."""
@@ -111,7 +113,7 @@ class DdsPoseSource:
     clock is not synchronised with this one) and header stamps are not checked.
     """
 
-    def __init__(self, config: DdsConfig, topics: Sequence[str], depth: int = 64,
+    def __init__(self, config: DdsConfig, topics: Sequence[str], depth: int = DEPTH,
                  arrival_stamps: bool = False, names: Sequence[str] | None = None,
                  limits: SafetyLimits | None = None, clock: ControllerClock | None = None
                  ) -> None:
@@ -138,7 +140,7 @@ class DdsPoseSource:
     def latest(self) -> PoseBatch:
         """Take every waiting sample, check each, keep the newest accepted one per robot."""
         for i, rd in enumerate(self._readers):
-            for data, info in take_serialized(rd, 4 * self._depth):
+            for data, info in take_serialized(rd, self._depth):
                 if not info.valid_data:
                     continue
                 fields = pose_stamped(data)
@@ -241,7 +243,7 @@ class Estop:
       read reliable + transient local, so a controller started later sees the value a live
       writer holds (``biosteer estop engage`` holds it until released), and best effort +
       volatile, which matches every writer (``ros2 topic pub`` included); both keep the last
-      ``ESTOP_DEPTH`` samples, read from their bytes, so a ``true`` is read even among
+      ``DEPTH`` samples, read from their bytes, so a ``true`` is read even among
       thousands of ``false`` a second;
     - a ``false`` on ``topic`` does not release it; only ``true`` on ``topic + "/release"``
       (reliable, volatile: ``biosteer estop release``) does, and only an e-stop engaged by a
@@ -259,8 +261,8 @@ class Estop:
         self.clock = clock or ControllerClock()
         # transient local: the value a live writer holds; best effort + volatile: matches
         # every writer (a plain `ros2 topic pub /estop ...` is reliable and volatile)
-        self._engage = [reader(config, topic, Bool, latched_qos(ESTOP_DEPTH)),
-                        reader(config, topic, Bool, best_effort_qos(ESTOP_DEPTH))]
+        self._engage = [reader(config, topic, Bool, latched_qos(DEPTH)),
+                        reader(config, topic, Bool, best_effort_qos(DEPTH))]
         self._release = reader(config, release_topic(topic), Bool, reliable_qos())
         self._ready = self.clock.now() + settle
         self._heartbeat = heartbeat
@@ -281,7 +283,7 @@ class Estop:
         if released > -math.inf and self.latched:
             self.latched = False
             self.events.append("e-stop released")
-        for data, info in [s for rd in self._engage for s in take_serialized(rd, ESTOP_DEPTH)]:
+        for data, info in [s for rd in self._engage for s in take_serialized(rd, DEPTH)]:
             value = boolean(data) if info.valid_data else None
             if value and float(info.source_timestamp) > released:
                 if not self.latched:
@@ -334,8 +336,7 @@ class Ros2Backend:
             config, [r.pose for r in robots], names=self._names, limits=limits,
             clock=self.clock, arrival_stamps=arrival_stamps)
         self._cmd = [writer(config, r.cmd_vel, Twist, reliable_qos()) for r in robots]
-        depth = max(10, 2 * n_sonar)
-        self._sonar = [reader(config, r.sonar, Range, best_effort_qos(depth)) for r in robots]
+        self._sonar = [reader(config, r.sonar, Range, best_effort_qos(DEPTH)) for r in robots]
         self._ranges = np.full((len(robots), n_sonar), np.inf)
         self._range_stamp = np.full((len(robots), n_sonar), -np.inf)
         self._sonar_max_age = sonar_max_age
@@ -413,7 +414,7 @@ class Ros2Backend:
         n_sonar = self._ranges.shape[1]
         now = self.now()
         for i, rd in enumerate(self._sonar):
-            for data, info in take_serialized(rd, 64):
+            for data, info in take_serialized(rd, DEPTH):
                 sample = range_reading(data) if info.valid_data else None
                 if sample is None:  # no Range in the bytes (counted nowhere: no pose)
                     continue
