@@ -3,8 +3,9 @@
 Run with the ROS 2 venv's Python: ``rclpy_testbed_client.py NAMES DRIVE_S``. It subscribes
 every robot's ``/<name>/pose`` (sensor-data QoS) and ``/<name>/sonar`` (``sensor_msgs/Range``),
 and publishes a ``Twist`` (0.2 m/s, 0.3 rad/s; rclpy's default QoS) at 20 Hz on the first
-robot's ``/<name>/cmd_vel`` for DRIVE_S s. Prints one JSON line: poses and sonar frames
-received per robot, and each robot's first and last pose (x, y, heading).
+robot's ``/<name>/cmd_vel`` for DRIVE_S s, from when the test-bed has matched the publisher.
+Prints one JSON line: poses and sonar frames received per robot, and each robot's first and
+last pose (x, y, heading).
 """
 
 import json
@@ -48,6 +49,10 @@ def main() -> None:
     cmd = node.create_publisher(Twist, f"/{names[0]}/cmd_vel", 10)
     end = time.monotonic() + 30
     while time.monotonic() < end and not all(counts.values()):
+        rclpy.spin_once(node, timeout_sec=0.05)
+    # drive only once the test-bed's cmd_vel reader has matched this publisher (rclpy's
+    # default QoS is volatile: what is published before the match is never delivered)
+    while time.monotonic() < end and cmd.get_subscription_count() < 1:
         rclpy.spin_once(node, timeout_sec=0.05)
     first = {n: (poses[n][-1] if poses[n] else None) for n in names}
     stop = time.monotonic() + drive
