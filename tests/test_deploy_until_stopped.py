@@ -18,7 +18,7 @@ import xarray as xr
 from biosteer.robots.safety import Shutdown
 from biosteer.runtime.deploy import deploy
 from biosteer.runtime.lab import load_lab
-from biosteer.runtime.mcap_log import log_to_dataset
+from biosteer.runtime.mcap_log import log_to_dataset, read_ticks
 from biosteer.scenarios.spec import load_scenario
 from biosteer.simulate.record import MemoryRecorder
 from biosteer.testbed.backend import make_backend
@@ -143,3 +143,19 @@ def test_deploy_until_ctrl_c_against_the_testbed_over_dds(tmp_path: Path, domain
     assert ds.sizes["time"] > 50
     assert ds.attrs["stopped_by"] == "SIGINT"
     assert log_to_dataset(mcap).sizes["time"] == ds.sizes["time"]
+
+
+def test_a_simulated_run_logs_the_backend_clock_whatever_the_law_costs(tmp_path):
+    """On a simulated backend the clock stands still while the law computes: the log's tick
+    stamps are the backend's time of each tick, not that less the wall-clock compute time
+    (which put a slow first tick's stamps before 0, and MCAP's unsigned times then failed the
+    log's close in a clean-clone CI run)."""
+    lab = load_lab(LAB, ["duration=0.4"])
+    backend = _kinematic(lab)
+    clock: list[float] = []
+    deploy(lab, backend=backend, log_path=tmp_path / "run.mcap",
+           on_tick=lambda rec: clock.append(backend.now()))
+    _, ticks = read_ticks(tmp_path / "run.mcap")
+    stamps = [tk.stamp.sec + 1e-9 * tk.stamp.nanosec for tk in ticks]
+    assert len(stamps) == len(clock) >= 10
+    np.testing.assert_allclose(stamps, clock, atol=2e-9)

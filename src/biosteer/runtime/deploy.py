@@ -263,6 +263,7 @@ def deploy(
         raise
     safe = SafeBackend(backend, lab.period, lab.limits, lab.arena,
                        estop=backend.estop_engaged if isinstance(backend, EstopBackend) else None)
+    wall = isinstance(backend, WallClockBackend)
     offset = backend.wall_offset if isinstance(backend, WallClockBackend) else 0.0
     state = DeployState(lab.names, float(offset), lost_timeout,
                         rosout=None if rosout is None else rosout.log)
@@ -272,7 +273,10 @@ def deploy(
     def tick(rec: Any) -> None:
         now = safe.now()
         if math.isnan(state.t0):
-            state.t0 = now - rec.t - rec.lateness_s - rec.compute_time_s
+            # a simulated clock stands still while the law computes: only a wall clock ran on
+            # (a slow first tick on a simulated one put the log's stamps before 0: MCAP's
+            # unsigned times then failed the log's close)
+            state.t0 = now - rec.t - rec.lateness_s - (rec.compute_time_s if wall else 0.0)
         state.record(safe, now, report, events())
         if logger is not None:
             poses = rec.poses
