@@ -301,9 +301,13 @@ def test_a_wall_clock_step_changes_nothing_on_cmd_vel(tmp_path: Path, domain: in
     # the robots were driven across the step: from before it until the test-bed died, 200 ticks
     # (8 s on a monotonic schedule; skipped ticks only make it later) after it
     assert moving[0, 0] < stepped_at < moving[-1, 0] - 7.5, (moving[[0, -1], 0], stepped_at)
-    gaps = np.diff(moving[:, 0])
-    # a wall-clock schedule went silent for 10 s (or quit at once): no gap of even 1 s
-    assert gaps.max() < 1.0, f"cmd_vel gap of {gaps.max():.2f} s"
+    # a wall-clock schedule went silent for 10 s (or quit at once): no gap of even 1 s between
+    # cmd_vel of any value (a test-bed starved of CPU for 3 s stops the robots on stale poses,
+    # zero at 25 Hz, which is the watchdog's work, not a gap: checked in the results)
+    driven = probe[(probe[:, 0] >= moving[0, 0]) & (probe[:, 0] <= moving[-1, 0]), 0]
+    assert np.diff(driven).max() < 1.0, f"cmd_vel gap of {np.diff(driven).max():.2f} s"
+    stopped = ds["sent_forward_speed"].values == 0
+    assert not np.any(stopped & ds["pose_valid"].values), "a robot stopped on a fresh pose"
     assert len(probe) >= 0.8 * 25 * (probe[-1, 0] - probe[0, 0])
 
 
