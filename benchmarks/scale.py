@@ -30,9 +30,7 @@ numpy. ``groups ns`` is the labelling of the communication groups of one recorde
 (union-find over the K-NN edges; the median of five calls) per agent; ``noise``
 the extra cost of a step with ``[noise] rotational_diffusion`` (blocks of 5 steps with and without
 noise interleaved: the ratio of the sums, and the median of each noisy block over the quiet one
-before it, which a rebuild in one block or a burst of load moves less; and, of it, the draw of
-numpy's stream with its re-order into the engine's slot order alone, each timed after a quiet
-step, over the quiet step's median); ``load`` the 1-minute
+before it, which a rebuild in one block or a burst of load moves less); ``load`` the 1-minute
 load average at the end of the case. ``--all`` runs n = 10^6, K = 7 in 2D and 3D, uniform and
 clustered, then the README's million-agent command (wall time, kernels cached) and the 10^8 case,
 and prints each figure beside its target; the mixed flocks' steps are timed alone (``run_steps``:
@@ -167,17 +165,6 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int,
     paired = float(np.median(np.array(blocks[1]) / np.array(blocks[0]))) - 1
     # a rebuild costs ~20 steps: one more in either window moves the ratio by tens of %
     noise_rebuilds = [quiet.rebuilds, noisy.rebuilds]
-    # what of it is the draw of numpy's stream and its re-order into slot order alone (each
-    # timed right after a quiet step, so that the caches hold what a step leaves in them)
-    draws, quiets = [], []
-    for s in range(max(steps // 5, 2)):
-        t0 = time.perf_counter()
-        quiet.step()
-        quiets.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        noisy.draw_turning_normals(1_000_000 + s)
-        draws.append(time.perf_counter() - t0)
-    draw_share = float(np.median(draws) / np.median(quiets))
     del quiet, noisy
     state = initial
     reference_step(state, params, dt)
@@ -194,7 +181,7 @@ def run_case(n: int, d: int, k: int, layout: str, steps: int, ref_steps: int,
             "long_rebuilds": long_rebuilds,
             "groups_ns_per_agent": t_groups / n * 1e9, "noise_overhead": t_noisy / t_quiet - 1,
             "noise_overhead_paired": paired,
-            "noise_rebuilds": noise_rebuilds, "noise_draw_share": draw_share,
+            "noise_rebuilds": noise_rebuilds,
             "load": os.getloadavg()[0]}
 
 
@@ -334,8 +321,7 @@ def run_all() -> None:
                       f"{r['ref_ns'] / r['engine_ns']:.1f}x, {r['peak_bytes_per_agent']:.0f} "
                       f"B/agent, groups {r['groups_ns_per_agent'] * r['n'] * 1e-6:.0f} ms, noise "
                       f"+{100 * r['noise_overhead']:.1f}% (paired blocks' median "
-                      f"+{100 * r['noise_overhead_paired']:.1f}%; the draw and re-order alone "
-                      f"{100 * r['noise_draw_share']:.1f}%; rebuilds without / with "
+                      f"+{100 * r['noise_overhead_paired']:.1f}%; rebuilds without / with "
                       f"noise {r['noise_rebuilds'][0]} / {r['noise_rebuilds'][1]}), rebuilds "
                       f"{r['rebuilds']}; over {r['long_steps']} steps {r['long_ns']:.1f} ns "
                       f"({r['long_rebuilds']} rebuilds), load {r['load']:.2f}", flush=True)
@@ -405,8 +391,6 @@ def run_all() -> None:
         add(f"{d}D noise overhead %", 100 * u["noise_overhead"] if u else None, ".1f", 15)
         add(f"{d}D   (paired blocks' median)",
             100 * u["noise_overhead_paired"] if u else None, ".1f", 15)
-        add(f"{d}D   (of it the draw + re-order)",
-            100 * u["noise_draw_share"] if u else None, ".1f", None)
     u2 = cases.get(("uniform", 2))
     groups_ms = u2["groups_ns_per_agent"] * u2["n"] * 1e-6 if u2 else None
     add("groups of 10^6, ms per record", groups_ms, ".0f", 100)

@@ -1,5 +1,6 @@
-"""The large engine's parallel turning-noise draw is numpy's, bit for bit, and the noisy
-large engine follows the noisy exact engine."""
+"""The turning and spin noise: the keyed normals are standard normal and independent, the
+large engine draws the exact engine's bit for bit, and the noisy large engine follows the
+noisy exact engine."""
 
 from __future__ import annotations
 
@@ -7,58 +8,101 @@ import math
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from biosteer.geometry import AgentState, random_frames
+from biosteer.laws import keyed_normals as kn
+from biosteer.laws.ism import ISM_NOISE_STREAM
+from biosteer.laws.keyed_normals import standard_normals, step_key
 from biosteer.laws.tva import TVAParams, make_tva
-from biosteer.simulate import large_noise, simulate
+from biosteer.simulate import simulate
 from biosteer.simulate.large import LargeTVA, run_large_tva
 from biosteer.simulate.large_noise import TurningNormals, turning_normals
 from biosteer.simulate.noise import NOISE_STREAM, with_turning_noise
 
 
-def numpy_normals(seed: int, step: int, shape: tuple[int, ...]) -> np.ndarray:
-    return np.random.default_rng([seed, NOISE_STREAM, step]).standard_normal(shape)
+def test_the_ziggurat_tables_are_numpys() -> None:
+    # numpy's own tables (numba ships them): the same layers, to float64 round-off
+    from numba.np.random._constants import fi_double, ki_double, wi_double, ziggurat_nor_r
+
+    assert ziggurat_nor_r == kn.R
+    np.testing.assert_allclose(kn.WI, wi_double, rtol=1e-13)
+    np.testing.assert_allclose(kn.FI, fi_double, rtol=1e-13)
+    np.testing.assert_allclose(kn.KI.astype(float), ki_double.astype(float), rtol=1e-14)
+    assert kn.KI.dtype == np.uint64 and kn.KI[1] == 0  # the top layer holds no full column
 
 
-@pytest.mark.parametrize("shape, nchunk", [((10, 1), 8), ((20_000, 1), 2), ((54_321, 2), 7),
-                                           ((300_000, 1), 64), ((1_000_000, 1), 1000)])
-def test_parallel_draw_is_numpys(shape: tuple[int, ...], nchunk: int) -> None:
-    # 1000 chunks of 10^6 samples: some chunk starts inside a rejected sample's draws
-    for seed, step in [(0, 0), (11, 1), (3, 12_345)]:
-        got = turning_normals(seed, step, shape, nchunk)
-        np.testing.assert_array_equal(got, numpy_normals(seed, step, shape))
+def _first_draw_rejected(key: int, size: int) -> np.ndarray:
+    """Samples whose first draw falls outside its layer's column: a wedge or the tail."""
+    r = kn._bits(np.uint64(key), np.arange(size, dtype=np.uint64))
+    layer = (r & np.uint64(0xFF)).astype(np.intp)
+    rabs = (r >> np.uint64(9)) & np.uint64((1 << 52) - 1)
+    return np.asarray(rabs >= kn.KI[layer])
 
 
-def test_reused_buffers_and_the_fallback(monkeypatch: pytest.MonkeyPatch) -> None:
-    normals = TurningNormals(5, (40_000, 2), 16)
-    for step in (0, 1, 2, 1):
-        np.testing.assert_array_equal(normals.draw(step), numpy_normals(5, step, (40_000, 2)))
-    assert normals.fallbacks == 0
-    # no overlap between chunks: no common boundary to meet, numpy draws instead
-    monkeypatch.setattr(large_noise, "OVERLAP", 0)
-    starved = TurningNormals(5, (40_000, 2), 16)
-    np.testing.assert_array_equal(starved.draw(3), numpy_normals(5, 3, (40_000, 2)))
-    assert starved.fallbacks == 1
+@pytest.mark.parametrize("shape", [(10, 1), (2_000, 1), (54_321, 2), (300_000, 1), (9_000, 3)])
+def test_the_large_engines_draw_is_the_exact_engines(shape: tuple[int, int]) -> None:
+    for seed, step, stream in [(0, 0, NOISE_STREAM), (11, 1, NOISE_STREAM), (3, 12_345, 5)]:
+        want = standard_normals(seed, stream, step, shape)
+        np.testing.assert_array_equal(turning_normals(seed, step, shape, stream), want)
+    # the rare paths are in it: wedges (a second draw, ~1 %), finished one by one (below
+    # SCALAR_BELOW of them) or in vectorised rounds, and the tail (beyond R)
+    rejected = int(_first_draw_rejected(step_key(3, 5, 12_345), want.size).sum())
+    if want.size == 2_000:
+        assert 0 < rejected < kn.SCALAR_BELOW
+    if want.size >= 100_000:
+        assert rejected > max(0.005 * want.size, kn.SCALAR_BELOW)
+        assert np.sum(np.abs(want) > kn.R) > 20
 
 
-@pytest.mark.parametrize("shape", [(30_000, 1), (25_001, 2), (9_000, 3), (100, 2)])
-def test_normals_scattered_into_slot_order(shape: tuple[int, ...],
-                                           monkeypatch: pytest.MonkeyPatch) -> None:
-    # an engine's slots: a permutation of its agents; with the inverse (scattered as the
-    # chunks merge), without it (gathered), and numpy's fallback with it; (100, 2): one chunk
+@pytest.mark.parametrize("shape", [(30_000, 1), (25_001, 2), (100, 2)])
+def test_normals_drawn_into_slot_order(shape: tuple[int, int]) -> None:
+    # an engine's slots: a permutation of its agents; each slot draws its agent's samples
     ids = np.random.default_rng(shape[0]).permutation(shape[0]).astype(np.int32)
-    slot_of = np.empty_like(ids)
-    slot_of[ids] = np.arange(ids.size, dtype=ids.dtype)
-    want = numpy_normals(9, 4, shape)[ids]
-    normals = TurningNormals(9, shape, 6)
-    for inverse in (slot_of, None):
-        out = np.full(shape, np.nan)
-        assert normals.draw_rows(4, ids, out, inverse) is out
-        np.testing.assert_array_equal(out, want)
-    monkeypatch.setattr(large_noise, "OVERLAP", 0)
-    starved, out = TurningNormals(9, shape, 6), np.full(shape, np.nan)
-    np.testing.assert_array_equal(starved.draw_rows(4, ids, out, slot_of), want)
-    assert starved.fallbacks == (starved.nchunk > 1)
+    want = standard_normals(9, NOISE_STREAM, 4, shape)[ids]
+    normals = TurningNormals(9, shape)
+    out = np.full(shape, np.nan)
+    assert normals.draw_rows(4, ids, out) is out
+    np.testing.assert_array_equal(out, want)
+    np.testing.assert_array_equal(normals.draw(4), standard_normals(9, NOISE_STREAM, 4, shape))
+
+
+def test_the_keyed_normals_are_standard_normal_and_independent() -> None:
+    n = 1_000_000
+    x = standard_normals(1, NOISE_STREAM, 0, (n, 2))
+    flat = x.ravel()
+    m = flat.size
+    se = 1 / math.sqrt(m)
+    assert abs(flat.mean()) < 5 * se
+    assert abs(flat.var() - 1) < 5 * math.sqrt(2) * se
+    assert abs(stats.skew(flat)) < 5 * math.sqrt(6) * se
+    assert abs(stats.kurtosis(flat)) < 5 * math.sqrt(24) * se
+    # the whole shape: Kolmogorov-Smirnov, and a chi-square over 200 bins of equal probability
+    assert stats.kstest(flat, "norm").pvalue > 1e-3
+    counts = np.bincount(np.minimum((stats.norm.cdf(flat) * 200).astype(int), 199), minlength=200)
+    assert stats.chisquare(counts).pvalue > 1e-3
+    # the tail beyond R (drawn by its own method) holds what a normal holds there
+    beyond = np.sum(np.abs(flat) > kn.R)
+    expected = 2 * stats.norm.sf(kn.R) * m
+    assert abs(beyond - expected) < 5 * math.sqrt(expected)
+    # no correlation between an agent's two components, neighbouring samples, the next step
+    # of the same agent, or another stream of the same step
+    nxt = standard_normals(1, NOISE_STREAM, 1, (n, 2))
+    other = standard_normals(1, ISM_NOISE_STREAM, 0, (n, 2))
+    other_seed = standard_normals(2, NOISE_STREAM, 0, (n, 2))
+    for a, b in [(x[:, 0], x[:, 1]), (flat[:-1], flat[1:]), (x, nxt), (x, other),
+                 (x, other_seed), (flat[:-2:2] ** 2, flat[2::2] ** 2)]:
+        r = np.corrcoef(np.ravel(a), np.ravel(b))[0, 1]
+        assert abs(r) < 5 / math.sqrt(np.size(a)), r
+
+
+def test_keys_differ_by_seed_stream_and_step() -> None:
+    keys = {step_key(s, st, k) for s in range(3) for st in (3, 5, 7) for k in range(1000)}
+    assert len(keys) == 3 * 3 * 1000
+    with pytest.raises(ValueError, match="shape: at most"):
+        standard_normals(0, NOISE_STREAM, 0, (kn.MAX_INDEX, 2))
+    with pytest.raises(ValueError, match="shape: at most"):
+        TurningNormals(0, (kn.MAX_INDEX, 2))
 
 
 @pytest.mark.parametrize("d, n", [(2, 60), (3, 60), (3, 10_000)])
@@ -94,7 +138,7 @@ def test_turning_rates_and_chosen_are_the_steps_own() -> None:
         _ = engine.chosen
     engine.compute_controls(keep=True)
     step = round(engine.time / dt)
-    normals = numpy_normals(7, step, (n, d - 1))
+    normals = standard_normals(7, NOISE_STREAM, step, (n, d - 1))
     slots = np.arange(0, n, 97)
     rates = engine.turning_rates(slots)
     assert rates is not None

@@ -23,7 +23,8 @@ the neighbour force is held (zero-order hold, as every control in biosteer) and 
 equation is integrated exactly; the curvature held over the step is the step's mean turning
 rate, so the heading follows the held-force solution exactly. Noise (``temperature`` T > 0)
 is a Gaussian impulse of variance ``2 eta T dt`` per component at the start of each step,
-drawn from a generator keyed on ``(seed, step)`` (a pure function of the law state).
+``biosteer.laws.keyed_normals``' normals of ``(seed, ISM_NOISE_STREAM, step)`` (a pure
+function of the law state).
 
 Damping regimes: a single agent whose K neighbours hold still is a damped oscillator,
 ``chi phi'' + eta phi' + J K phi = 0``, with damping ratio ``zeta = eta / (2 sqrt(chi J K))``:
@@ -53,6 +54,7 @@ from biosteer.laws.base import (
     LawWithMemory,
     declared_diagnostics,
 )
+from biosteer.laws.keyed_normals import standard_normals
 from biosteer.neighbours.knn import check_k, knn
 from biosteer.units import DIMENSIONLESS, FREQUENCY, Dimension
 
@@ -204,9 +206,8 @@ class InertialSpinLaw(LawWithMemory):
         spin = law_state.spin
         dt = law_state.dt
         if p.temperature > 0 and dt > 0:
-            rng = np.random.default_rng([p.seed, ISM_NOISE_STREAM, round(state.time / dt)])
-            spin = spin + math.sqrt(2 * p.friction * p.temperature * dt) * \
-                rng.standard_normal(spin.shape)
+            kicks = standard_normals(p.seed, ISM_NOISE_STREAM, round(state.time / dt), spin.shape)
+            spin = spin + math.sqrt(2 * p.friction * p.temperature * dt) * kicks
         gamma = p.friction / p.inertia
         new, mean = spin_step(spin, force, gamma, dt)
         curvature = mean / (p.inertia * state.speed[:, None])

@@ -91,7 +91,7 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     if noise:
         from biosteer.simulate import large_noise
 
-        kernels += [large_noise._chunks, large_noise._scatter, lay.gather_rows]
+        kernels += [large_noise._fill]
     if ism:
         from biosteer.simulate import large_ism_kernels as ik
 

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from biosteer.geometry.state import AgentState
 from biosteer.laws.base import Controls, Diagnostic
+from biosteer.laws.keyed_normals import step_key
 from biosteer.laws.tva import TVAParams, group_diagnostics, tva_diagnostics
 from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid
 from biosteer.neighbours.knn import check_k
@@ -24,6 +25,7 @@ from biosteer.neighbours.numba_cache import kernel_threads
 from biosteer.simulate.large_lists import CandidateLists
 from biosteer.simulate.large_strays import Strays
 from biosteer.simulate.large_tree import SearchChoice, TreeSearch, grid_row_ns, nearest_slots
+from biosteer.simulate.noise import NOISE_STREAM
 from biosteer.simulate.speed import ConstantSpeed, SpeedFn, as_speed_fn
 
 FloatArray = NDArray[np.float64]
@@ -82,10 +84,8 @@ class LargeTVA:
     in 2D (the tangent; the normal is (-x1, x0)) or (n, 1, 4) in 3D (the unit quaternion,
     see ``biosteer.simulate.large_frame_kernels``: 32 B per agent instead of 72; the rows
     agree with ``simulate``'s to round-off, no longer bit for bit); ``frames`` gives whole
-    frames; ``speed`` (n,). With noise, ``turning_normals`` (n, d - 1) holds the standard
-    normals the last ``compute_controls`` used, in slot order ((0, d - 1) without noise), and
-    ``turning_sigma`` (rad/s) their scale.
-    """
+    frames; ``speed`` (n,). With noise, ``turning_rates``: what the last ``compute_controls``
+    added (the slots' agents' keyed normals, drawn in the kernel, times ``turning_sigma``)."""
 
     def __init__(self, initial: AgentState, params: TVAParams, dt: float, speed: object = None,
                  *, list_size: int | None = None, cell_scale: float | None = None,
@@ -149,8 +149,9 @@ class LargeTVA:
         self.noise, self.seed = float(noise), int(seed)
         self.turning_sigma = math.sqrt(2.0 * self.noise / self.dt)
         self._normals: Any = None
+        self._noise_step = 0  # the step whose noise the last compute_controls added
         self._slot_of: IntArray | None = None  # the inverse of ids, until the next re-sort
-        self.turning_normals = np.empty((0, self.dim - 1))
+        self.turning_normals = np.empty((0, self.dim - 1))  # see draw_turning_normals
 
     @property
     def time(self) -> float:
@@ -181,19 +182,19 @@ class LargeTVA:
         chosen: IntArray = self._diag["chosen"]
         return chosen
 
-    def draw_turning_normals(self, step: int) -> FloatArray:
-        """The turning noise's standard normals of step ``step`` into ``turning_normals``, in
-        slot order (``compute_controls`` draws its step's; with noise only)."""
-        from biosteer.neighbours import grid_kernels as gk
+    def draw_turning_normals(self, step: int, slots: Any = None) -> FloatArray:
+        """The turning noise's standard normals of step ``step`` in slot order: every slot's
+        into ``turning_normals``, or ``slots``' rows (a fresh array). With noise only;
+        ``compute_controls`` draws each slot's itself."""
+        from biosteer.simulate.large_noise import TurningNormals
 
-        shape = (self.n, self.dim - 1)
         if self._normals is None:
-            from biosteer.simulate.large_noise import TurningNormals
-
-            self._normals = TurningNormals(self.seed, shape, 4 * gk.n_threads())
-            self.turning_normals = np.empty(shape)
-        with kernel_threads(self.n):
-            return self._normals.draw_rows(step, self.ids, self.turning_normals, self.slot_of())
+            self._normals = TurningNormals(self.seed, (self.n, self.dim - 1))
+            self.turning_normals = np.empty((self.n, self.dim - 1))
+        ids = self.ids if slots is None else np.atleast_1d(self.ids[slots])
+        out = self.turning_normals if slots is None else np.empty((len(ids), self.dim - 1))
+        with kernel_threads(len(ids)):
+            return self._normals.draw_rows(step, ids, out)
 
     def turning_rates(self, slots: Any = None) -> FloatArray | None:
         """(n, d - 1) (or ``slots``' rows) rad/s: the turning noise the last
@@ -201,8 +202,7 @@ class LargeTVA:
         None without turning noise."""
         if self.noise <= 0:
             return None
-        normals = self.turning_normals if slots is None else self.turning_normals[slots]
-        return self.turning_sigma * normals
+        return self.turning_sigma * self.draw_turning_normals(self._noise_step, slots)
 
     def frames(self, slots: Any = None) -> FloatArray:
         """(n, d, d) float, rows x, y[, z], of every slot (or of ``slots``): in 2D the
@@ -356,9 +356,10 @@ class LargeTVA:
         chosen = np.empty((size, k), dtype=self.ids.dtype)
         strays = self.strays
         slop = strays.slop()
-        normals = np.empty((0, d - 1))
+        noise_key = np.uint64(0)
         if self.noise > 0:
-            normals = self.draw_turning_normals(round(self.time / self.dt))
+            self._noise_step = round(self.time / self.dt)
+            noise_key = np.uint64(step_key(self.seed, NOISE_STREAM, self._noise_step))
         spec = grid.spec
         chunks = lk.tva_controls(
             self.position, self.frame, self._speed, self.ids, self.store.lists,
@@ -368,7 +369,7 @@ class LargeTVA:
             k, float(self.params.mu), float(self.params.fallback_tol), grid.cell_start,
             grid.cell_items, grid.cell_key, grid.table, spec.origin, spec.dims, spec.inv_h,
             spec.margin, self.curvature, keep, rows, chosen, theta, fallback, defined, extra,
-            normals, self.turning_sigma, gk.n_chunks(n))
+            noise_key, self.turning_sigma, gk.n_chunks(n))
         sums = chunks.sum(axis=0)  # and the farthest stray from ref, measured on this state
         strays.measured(self.steps_done, float(chunks[:, lk.N_SUMS - 1].max()))
         # rescues are the visible part of lists running out: rebuild at n/256 in one step or

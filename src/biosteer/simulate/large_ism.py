@@ -153,13 +153,14 @@ class LargeISM:
             if self._kicks is None:
                 from biosteer.simulate.large_noise import TurningNormals
 
-                self._kicks = TurningNormals(p.seed, (n, d - 1), 4 * gk.n_threads(),
-                                             ISM_NOISE_STREAM)
+                self._kicks = TurningNormals(p.seed, (n, d - 1), ISM_NOISE_STREAM)
                 self._slot_kicks = np.empty((n, d - 1))
             kicks = self._slot_kicks
             with kernel_threads(n):
-                self._kicks.draw_rows(round(self.time / self.dt), tva.ids, kicks, tva.slot_of())
-        turning = tva.turning_normals
+                self._kicks.draw_rows(round(self.time / self.dt), tva.ids, kicks)
+        turning = np.empty((0, d - 1))
+        if tva.noise > 0:  # the turning noise's normals of the step tva added
+            turning = tva.draw_turning_normals(round(self.time / self.dt))
         with kernel_threads(n):
             contrast = ik.ism_controls(
                 tva.frame, tva.kernel_speed, tva.chosen, self.spin, kicks, self._kick,

@@ -22,6 +22,7 @@ from biosteer.simulate.large_frame_kernels import (
     write_frame,
 )
 from biosteer.simulate.large_list_kernels import decode, encode, spill_row
+from biosteer.simulate.large_noise import keyed_normal
 
 configure_cache()
 
@@ -208,7 +209,7 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                  expire, travel, k, mu, tol,
                  cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin, curvature,
                  keep, rows, chosen,
-                 theta, fallback, defined, extra, noise, sigma, nchunk):
+                 theta, fallback, defined, extra, noise_key, sigma, nchunk):
     """Exact neighbours from the candidate lists, and the TVA law (Algorithm 1), every slot.
 
     Parameters
@@ -248,10 +249,11 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
         where Algorithm 1 used it, else -1).
     rows : (n,) int, or empty: keep only the slots with ``rows[i] >= 0``, in row
         ``rows[i]`` of those arrays (a few agents of a huge flock).
-    noise : (n, d - 1) float standard normals in slot order (see
-        ``large_layout_kernels.gather_rows``), or an empty (0, d - 1) array: the turning
-        rate ``sigma * noise[i]`` (rad/s) is added as ``with_turning_noise`` adds it,
-        ``curvature + rate / speed``. sigma : float, rad/s.
+    noise_key : uint64, the step's key of the turning noise (``keyed_normals.step_key``).
+    sigma : float, rad/s, > 0 with turning noise: the rate ``sigma * xi`` is added as
+        ``with_turning_noise`` adds it, ``curvature + rate / speed``, ``xi`` the slot's
+        agent's keyed normals (``large_noise.keyed_normal``), drawn here, where they are
+        used: no array of them is written and read back.
     nchunk : int, work units.
 
     Returns
@@ -266,7 +268,7 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
     can_widen = k + 1 <= n - 1
     holds = expire.shape[0] == n and tier > kq
     track = ref.shape[0] == n
-    noisy = noise.shape[0] == n
+    noisy = sigma > 0
     some = rows.shape[0] == n
     nchunk = max(min(n, nchunk), 1)
     per = (n + nchunk - 1) // nchunk
@@ -407,8 +409,10 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                 tr = -t1 * v0 + t0 * v1
             curvature[i, 0] = tr * gain
             if noisy:
+                first = np.uint64(ids[i]) * np.uint64(d - 1)
                 for b in range(d - 1):
-                    curvature[i, b] = curvature[i, b] + noise[i, b] * kick
+                    xi = keyed_normal(noise_key, first + np.uint64(b))
+                    curvature[i, b] = curvature[i, b] + xi * kick
             contrast = 1.0 - dot
             acc_contrast += contrast
             acc_fallback += 1.0 if fell_back else 0.0

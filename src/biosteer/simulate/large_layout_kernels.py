@@ -111,31 +111,6 @@ def centred(position, centre, out):
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def gather_rows(values, ids, out):
-    """``out[s] = values[ids[s]]``: agent-order rows (n, w) into slot order. A pass of its
-    own: the same random reads inside ``tva_controls`` cost ten times more."""
-    n, w = out.shape
-    if w == 1:
-        # one column (2D): a loop without the inner one runs twice as fast (1.3 vs 2.3 ms
-        # for 10^6 agents)
-        flat_out = out.reshape(n)
-        flat_values = values.reshape(values.shape[0])
-        for s in nb.prange(n):
-            flat_out[s] = flat_values[ids[s]]
-        return
-    if w == 2:
-        # two columns (3D), unrolled for the same reason
-        for s in nb.prange(n):
-            src = ids[s]
-            out[s, 0] = values[src, 0]
-            out[s, 1] = values[src, 1]
-        return
-    for s in nb.prange(n):
-        for b in range(w):
-            out[s, b] = values[ids[s], b]
-
-
-@nb.njit(cache=True, parallel=True, error_model="numpy")
 def permute_columns(rows, order, scratch):
     """``permute_rows`` one column at a time through ``scratch`` (n,) (of ``rows``' dtype):
     the same result, but the reads are independent, so both threads and the memory system

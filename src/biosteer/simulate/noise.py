@@ -6,7 +6,8 @@ turning rate to each agent and each steering component (``u``; ``u`` and ``v`` i
 still integrated exactly. A free agent's heading then diffuses with coefficient ``D_r``
 (rad^2/s): ``var(phi(t)) = 2 D_r t`` in 2D and ``<x(t) . x(0)> = exp(-2 D_r t)`` in 3D.
 
-The samples are drawn from a generator keyed on ``(seed, step)``, ``step = round(t / dt)``,
+The samples are ``biosteer.laws.keyed_normals``' normals of ``(seed, NOISE_STREAM, step)``,
+``step = round(t / dt)``, one per agent and component (the large engine draws the same),
 so the noisy law is still a function of the state alone: the same state at the same time
 gives the same controls, a run is reproducible from its seed, and nothing is carried between
 calls. A law with memory (``StatefulLaw``) stays one: the noise is added to the controls of
@@ -22,6 +23,7 @@ import numpy as np
 
 from biosteer.geometry.state import AgentState
 from biosteer.laws.base import AnyLaw, Controls, LawWithMemory, StatefulLaw, as_stateful, has_memory
+from biosteer.laws.keyed_normals import standard_normals
 
 NOISE_STREAM = 3
 """Generator stream of the turning noise (streams 1 and 2 place agents and phase speeds)."""
@@ -50,8 +52,7 @@ def with_turning_noise(law: AnyLaw, diffusion: float, dt: float, seed: int) -> A
 
     def add_noise(state: AgentState, controls: Controls) -> Controls:
         step = round(float(state.time) / dt)
-        rng = np.random.default_rng([seed, NOISE_STREAM, step])
-        rate = sigma * rng.standard_normal(controls.curvature.shape)
+        rate = sigma * standard_normals(seed, NOISE_STREAM, step, controls.curvature.shape)
         curvature = controls.curvature + rate / np.asarray(state.speed, dtype=float)[:, None]
         return Controls(curvature, controls.diagnostics)
 
