@@ -79,6 +79,9 @@ def _tables() -> tuple[NDArray[np.uint64], NDArray[np.float64], NDArray[np.float
     return np.array(ki, dtype=np.uint64), np.array(wi), np.array(fi)
 
 
+# numba's kernels (biosteer.simulate.large_noise) freeze these tables when they compile; the
+# word numba here puts this module in the cache's key (biosteer.neighbours.numba_cache), so
+# an edit of it compiles them again
 KI, WI, FI = _tables()
 
 
