@@ -35,7 +35,11 @@ __all__ = [
     "GAMMA",
     "INV_R",
     "KI",
+    "MANTISSA",
     "MAX_INDEX",
+    "MIX",
+    "MIX_SHIFTS",
+    "TO_UNIT",
     "TRY_STRIDE",
     "WI",
     "R",
@@ -51,8 +55,16 @@ TRY_STRIDE = 1 << 40
 MAX_INDEX = TRY_STRIDE
 """Samples per step (``j < MAX_INDEX``: 5.5 10^11 agents in 3D)."""
 _MASK = (1 << 64) - 1
-_M1, _M2 = 0xBF58476D1CE4E5B9, 0x94D049BB133111EB
-_FRAC = (1 << 52) - 1
+MIX = (0xBF58476D1CE4E5B9, 0x94D049BB133111EB)
+"""SplitMix64's two multipliers (its output function: xor-shift, multiply, twice, xor-shift)."""
+MIX_SHIFTS = (30, 27, 31)
+"""The output function's three shifts, in order."""
+MANTISSA = (1 << 52) - 1
+"""The 52 bits of a draw that hold a ziggurat candidate's magnitude."""
+TO_UNIT = 1.0 / 9007199254740992.0
+"""2^-53: the top 53 bits of a draw times this are a uniform in [0, 1)."""
+_M1, _M2 = MIX
+_FRAC = MANTISSA
 
 R = 3.6541528853610088
 """Where the ziggurat's base layer ends and its tail begins."""
@@ -99,9 +111,9 @@ def step_key(seed: int, stream: int, step: int) -> int:
 _G, _STRIDE = np.uint64(GAMMA), np.uint64(TRY_STRIDE)
 _K1, _K2, _ONE = np.uint64(_M1), np.uint64(_M2), np.uint64(1)
 _S8, _S9, _S11 = np.uint64(8), np.uint64(9), np.uint64(11)
-_S27, _S30, _S31 = np.uint64(27), np.uint64(30), np.uint64(31)
+_S30, _S27, _S31 = (np.uint64(s) for s in MIX_SHIFTS)
 _LAYER, _MAG = np.uint64(0xFF), np.uint64(_FRAC)
-_TO_UNIT = 1.0 / 9007199254740992.0
+_TO_UNIT = TO_UNIT
 SCALAR_BELOW = 64
 """Samples whose first draw is rejected are finished one by one below this many."""
 
@@ -130,9 +142,9 @@ def _try(r: NDArray[np.uint64]) -> tuple[NDArray[np.float64], NDArray[np.intp],
 def _draw(key: int, j: int, t: int) -> int:
     """``_bits`` of one draw, in Python integers."""
     z = (key + (j + t * TRY_STRIDE + 1) * GAMMA) & _MASK
-    z = ((z ^ (z >> 30)) * _M1) & _MASK
-    z = ((z ^ (z >> 27)) * _M2) & _MASK
-    return z ^ (z >> 31)
+    z = ((z ^ (z >> MIX_SHIFTS[0])) * _M1) & _MASK
+    z = ((z ^ (z >> MIX_SHIFTS[1])) * _M2) & _MASK
+    return z ^ (z >> MIX_SHIFTS[2])
 
 
 def _tail(key: int, j: int, t: int, negative: bool) -> float:

@@ -17,7 +17,21 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from biosteer.laws.keyed_normals import FI, GAMMA, INV_R, KI, MAX_INDEX, TRY_STRIDE, WI, R, step_key
+from biosteer.laws.keyed_normals import (
+    FI,
+    GAMMA,
+    INV_R,
+    KI,
+    MANTISSA,
+    MAX_INDEX,
+    MIX,
+    MIX_SHIFTS,
+    TO_UNIT,
+    TRY_STRIDE,
+    WI,
+    R,
+    step_key,
+)
 from biosteer.neighbours.numba_cache import configure_cache
 from biosteer.simulate.noise import NOISE_STREAM
 
@@ -29,13 +43,13 @@ __all__ = ["TurningNormals", "keyed_normal", "turning_normals"]
 
 _G = np.uint64(GAMMA)
 _STRIDE = np.uint64(TRY_STRIDE)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
-_S30, _S27, _S31 = np.uint64(30), np.uint64(27), np.uint64(31)
+# SplitMix64's constants are keyed_normals', as numba's uint64 globals
+_M1, _M2 = np.uint64(MIX[0]), np.uint64(MIX[1])
+_S30, _S27, _S31 = np.uint64(MIX_SHIFTS[0]), np.uint64(MIX_SHIFTS[1]), np.uint64(MIX_SHIFTS[2])
 _U1, _U8, _U11 = np.uint64(1), np.uint64(8), np.uint64(11)
 _BYTE = np.uint64(0xFF)
-_FRAC = np.uint64((1 << 52) - 1)
-_TO_UNIT = 1.0 / 9007199254740992.0
+_FRAC = np.uint64(MANTISSA)
+_TO_UNIT = TO_UNIT
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
