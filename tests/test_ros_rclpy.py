@@ -210,6 +210,66 @@ def test_biosteer_reads_the_sonar_of_a_ros2_robot(domain: int, tmp_path: Path) -
     assert span.sum() >= 25 and whole[span].mean() >= 0.9, (whole[span].mean(), sent)
 
 
+def test_deploy_holds_a_robot_whose_rclpy_sonar_driver_dies(domain: int, tmp_path: Path) -> None:
+    """p1's sonar comes from an rclpy driver of its own (the test-bed's other robots keep
+    theirs): deploy holds p1 still until the driver is heard, drives it while it is, and
+    holds it again within the sonar's 1 s age once the driver is killed (SIGKILL: it just
+    stops), saying so; the other robots drive on. Without this the avoidance of a robot
+    whose sonar driver died would be blind without a word."""
+    import os
+    import subprocess
+    import time
+
+    from ros2_env import NODES, ros2_env
+    from test_safety_wire import cmd_probe, read_probe
+
+    tb_lab = _lab(tmp_path, NAMES)
+    text = tb_lab.read_text().replace('[[robots]]\nname = "p1"\n',
+                                      '[[robots]]\nname = "p1"\nsonar_topic = "/p1x/sonar"\n')
+    assert "/p1x/sonar" in text
+    lab = tmp_path / "deploy-lab.toml"
+    lab.write_text(text)
+    args = ["--set", f"dds.domain_id={domain}"]
+    log = tmp_path / "deploy.log"
+    with running([BIOSTEER, "testbed", str(tb_lab), *args], domain, tmp_path / "tb.log"), \
+            running(cmd_probe(domain), domain, tmp_path / "p1.probe"), \
+            running(cmd_probe(domain, "/p2/cmd_vel"), domain, tmp_path / "p2.probe"), \
+            running([BIOSTEER, "deploy", str(lab), *args, "--duration", "0", "--log", ""],
+                    domain, log) as deploy:
+        wait_for(lambda: len(read_probe(tmp_path / "p1.probe")) > 75, 60, "deploy's commands")
+        with (tmp_path / "driver.log").open("w") as err:
+            driver = subprocess.Popen([str(ros2_python()), str(NODES / "rclpy_sonar.py"), "p1x",
+                                       "8", "60"], env=ros2_env(domain, tmp_path),
+                                      stdout=subprocess.DEVNULL, stderr=err, cwd=tmp_path)
+            started = time.monotonic()
+            try:
+                wait_for(lambda: np.any(read_probe(tmp_path / "p1.probe")[:, 1] > 0), 30,
+                         "p1 driven once its sonar is heard")
+                time.sleep(4.0)
+                killed = time.monotonic()
+                os.kill(driver.pid, signal.SIGKILL)
+                driver.wait(10)
+                time.sleep(3.0)
+            finally:
+                if driver.poll() is None:
+                    driver.kill()
+        code = stop(deploy, signal.SIGINT, timeout=20)
+    text = log.read_text()
+    assert code == 0, text[-2000:]
+    p1, p2 = read_probe(tmp_path / "p1.probe"), read_probe(tmp_path / "p2.probe")
+    moving = p1[:, 1] > 0
+    assert not moving[p1[:, 0] < started].any(), "p1 held before its sonar was heard"
+    driven = (p1[:, 0] > started) & (p1[:, 0] < killed)
+    assert moving[driven].mean() > 0.5, "p1 driven while its sonar is heard"
+    late = p1[:, 0] > killed + 1.0 + 0.3  # the sonar's age, and a poll and a tick to spare
+    assert late.sum() > 40 and not moving[late].any(), p1[late][:5]
+    assert (p2[p2[:, 0] > killed + 1.3, 1] > 0).mean() > 0.9, "p2 (its sonar alive) drives on"
+    assert "deploy: p1: its sonar went silent; held still" in text, text[-3000:]
+    assert "p1: no sonar reading in" in text, text[-3000:]  # before the driver started
+    held = [ln for ln in text.splitlines() if ln.startswith("held, no sonar (ticks)")]
+    assert held and "p1 " in held[0] and "p2" not in held[0], held
+
+
 @pytest.fixture(name="client", scope="module")
 def client_fixture(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     """What an rclpy client of ``biosteer testbed`` received while commanding p1 for 3 s."""

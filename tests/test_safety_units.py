@@ -228,6 +228,36 @@ def test_losing_some_robots_is_reported_once_and_all_stops_the_run() -> None:
     assert state.all_lost(robots.t) and "no fresh pose from any robot" in state.lost_all
 
 
+def test_every_notice_of_the_merged_audit_is_reported_once() -> None:
+    """The safety layer's audit merges its own notices with the pose source's (and the
+    sonar's): each list grows on its own, so a notice added to the first after one of the
+    second was reported is reported too, and a repeated line each time it is added (a count
+    of lines shown, not an index into the merged list, which shifted)."""
+    from biosteer.runtime.deploy import DeployState
+
+    class Audited(FakeRobots):
+        audit = PoseAudit(("r0",))
+
+    robots = Audited(1)
+    safe = SafeBackend(robots, PERIOD)
+    state = DeployState(("r0",), 0.0, lost_timeout=10.0)
+    lines: list[str] = []
+
+    def tick() -> None:
+        _tick(robots, safe)
+        state.record(safe, robots.t, lines.append)
+
+    robots.audit.notices.append("r0: from the source")
+    tick()
+    safe._audit.notices.append("r0: from the safety layer")
+    tick()
+    tick()
+    robots.audit.notices.append("r0: from the source")
+    tick()
+    assert lines == ["deploy: r0: from the source", "deploy: r0: from the safety layer",
+                     "deploy: r0: from the source"]
+
+
 def test_a_dds_failure_mid_run_stops_every_reachable_robot() -> None:
     from cyclonedds.core import DDSException
 

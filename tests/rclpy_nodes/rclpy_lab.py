@@ -3,8 +3,11 @@
 Run with the ROS 2 venv's Python: ``rclpy_lab.py NAMES POSE_QOS DRIVE_S``. For each robot
 name it publishes ``geometry_msgs/PoseStamped`` on ``/<name>/pose`` at 50 Hz
 (``POSE_QOS`` = ``reliable``: rclpy's default, reliable keep-last 10; ``best_effort``: the
-sensor-data profile), subscribes ``/<name>/cmd_vel`` (default QoS) and drives a unicycle with
-the ``Twist`` it receives. Once every robot has had a moving command (deploy's loop runs:
+sensor-data profile) and, as a robot's driver does, its sonar ring on ``/<name>/sonar`` at
+10 Hz (``sensor_msgs/Range``, sensor-data QoS, ``frame_id = "<name>/sonar_<k>"``, k < 8,
+``range = +inf``: open floor, nothing in range; deploy holds a robot whose sonar it does not
+hear), subscribes ``/<name>/cmd_vel`` (default QoS) and drives a unicycle with the ``Twist`` it
+receives. Once every robot has had a moving command (deploy's loop runs:
 the zero command deploy sends each robot before it has poses does not count) it drives for
 DRIVE_S s, then publishes ``std_msgs/Bool`` true on ``/estop`` (reliable, transient local) and
 listens 2 s more. Poses go out from the start until then (at most 60 s). Prints one JSON line:
@@ -27,6 +30,7 @@ def main() -> None:
         ReliabilityPolicy,
         qos_profile_sensor_data,
     )
+    from sensor_msgs.msg import Range
     from std_msgs.msg import Bool
 
     names = sys.argv[1].split(",")
@@ -45,6 +49,8 @@ def main() -> None:
     rclpy.init()
     node = rclpy.create_node("lab_robots")
     pubs = [node.create_publisher(PoseStamped, f"/{name}/pose", pose_qos) for name in names]
+    rings = [node.create_publisher(Range, f"/{name}/sonar", qos_profile_sensor_data)
+             for name in names]
 
     def on_cmd(i: int):
         def take(msg: Twist) -> None:
@@ -77,7 +83,19 @@ def main() -> None:
             msg.pose.orientation.w = math.cos(0.5 * heading[i])
             pubs[i].publish(msg)
 
+    def sonar() -> None:
+        for name, ring in zip(names, rings, strict=True):
+            for k in range(8):
+                msg = Range()
+                msg.header.stamp = node.get_clock().now().to_msg()
+                msg.header.frame_id = f"{name}/sonar_{k}"
+                msg.radiation_type = Range.ULTRASOUND
+                msg.field_of_view, msg.min_range, msg.max_range = 0.26, 0.1, 5.0
+                msg.range = math.inf
+                ring.publish(msg)
+
     period, last = 0.02, time.monotonic()
+    sonar_period, last_sonar = 0.1, -math.inf
     start = time.monotonic()
     first_cmd = None
     p0 = p_before = math.nan
@@ -93,6 +111,9 @@ def main() -> None:
                 heading[i] = math.atan2(math.sin(heading[i] + w[i] * dt),
                                         math.cos(heading[i] + w[i] * dt))
             publish()
+        if now - last_sonar >= sonar_period:
+            last_sonar = now
+            sonar()
         if first_cmd is None and all(moved):
             first_cmd, p0 = now, polarization()
             end = now + drive + 2.5

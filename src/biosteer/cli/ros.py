@@ -202,6 +202,10 @@ def _summarise(ds: Any) -> None:
         stopped = [f"{n} {int(k)}" for n, k in zip(names, ds["watchdog_ticks"].values,
                                                       strict=False) if k]
         click.echo(f"stopped by watchdog (ticks)  {', '.join(stopped) or 'none'}")
+        if "sonar_held_ticks" in ds:
+            held = [f"{n} {int(k)}" for n, k in zip(names, ds["sonar_held_ticks"].values,
+                                                      strict=False) if k]
+            click.echo(f"held, no sonar (ticks)       {', '.join(held) or 'none'}")
         click.echo(f"stopped by e-stop (ticks)    {int(ds.attrs.get('estop_ticks', 0))}")
     if "pose_rejections" in ds:
         causes = [str(c) for c in ds["rejection_cause"].values]

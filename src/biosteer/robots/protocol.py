@@ -78,7 +78,8 @@ class RobotBackend(Protocol):
         ...
 
     def read_ranges(self) -> FloatArray:
-        """(n, n_sonar) float, metres; ``inf`` where a sonar sees nothing in range."""
+        """(n, n_sonar) float, metres; ``inf`` where a sonar sees nothing in range, ``nan``
+        where it was not heard from lately (a driver gone silent)."""
         ...
 
     def send(self, command: Command) -> None:

@@ -16,6 +16,8 @@ unaware of it. It
 - replaces any non-finite command by zero, saturates speeds (forward only unless
   ``allow_reverse``) and turning rates, bounds each wheel's speed and acceleration by the robot
   model (``SafetyLimits`` itself may not exceed the model);
+- with ``sonar_required``, holds still a robot none of whose sonars was heard lately
+  (``SonarWatch``: its avoidance would be blind);
 - stops every robot while the e-stop is engaged;
 - inside ``guard()``, turns SIGINT and SIGTERM into an exception and sends zero to every robot
   whenever the block is left by an exception (or normally).
@@ -38,6 +40,7 @@ from numpy.typing import NDArray
 from biosteer.robots.model import PIONEER_3DX, RobotModel
 from biosteer.robots.pose_audit import PoseAudit
 from biosteer.robots.protocol import AuditedSource, Command, PoseBatch, RobotBackend
+from biosteer.robots.sonar_watch import SonarWatch
 from biosteer.units import ANGLE, LENGTH, SPEED, TIME, TURN_RATE, Dimension
 
 FloatArray = NDArray[np.float64]
@@ -296,10 +299,13 @@ class SafeBackend:
     arena : Arena.
     estop : optional ``() -> bool``, True while the emergency stop is engaged (an exception
         from it counts as engaged).
+    sonar_required : hold still (send zero to) a robot whose every sonar went unheard at the
+        last ``read_ranges`` (all ``nan``: its avoidance would be blind), see ``SonarWatch``.
     """
 
     def __init__(self, inner: RobotBackend, period: float, limits: SafetyLimits | None = None,
-                 arena: Arena | None = None, estop: Callable[[], bool] | None = None) -> None:
+                 arena: Arena | None = None, estop: Callable[[], bool] | None = None,
+                 sonar_required: bool = False) -> None:
         if not period > 0:
             raise ValueError(f"period: must be > 0 s, got {period!r}")
         self.inner = inner
@@ -317,6 +323,8 @@ class SafeBackend:
         self._audit = PoseAudit(tuple(inner.names))
         self.gate = TeleportGate(self.limits, self._audit)
         """The implied-speed check and its re-acquisition rule."""
+        self.sonar = SonarWatch(inner.names, sonar_required, self._audit)
+        """The robots held for want of sonar (``sonar.silent``)."""
         self.estop_engaged = False
         """Whether the e-stop was engaged at the last ``send``."""
         self.last_command = Command(np.zeros(n), np.zeros(n))
@@ -337,8 +345,10 @@ class SafeBackend:
         self.inner.wait_until(t)
 
     def read_ranges(self) -> FloatArray:
-        """The inner backend's sonar ranges."""
-        return self.inner.read_ranges()
+        """The inner backend's sonar ranges (``sonar`` notes the robots none was heard of)."""
+        ranges = np.asarray(self.inner.read_ranges(), dtype=float)
+        self.sonar.observe(ranges, self.now())
+        return ranges
 
     @property
     def fresh(self) -> NDArray[np.bool_]:
@@ -420,11 +430,12 @@ class SafeBackend:
             return True
 
     def send(self, command: Command) -> None:
-        """Sanitize, saturate and acceleration-limit ``command``, zero stale robots (all
-        under e-stop), send it. Stops are immediate (not acceleration-limited)."""
+        """Sanitize, saturate and acceleration-limit ``command``, zero stale robots and those
+        held for want of sonar (all under e-stop), send it. Stops are immediate (not
+        acceleration-limited)."""
         safe = limit_acceleration(sanitize(command, self.limits), self.last_command,
                                   self.limits, self.period)
-        stop = ~self._fresh
+        stop = ~self._fresh | self.sonar.silent
         self.estop_engaged = self._estop()
         if self.estop_engaged:
             stop = np.ones_like(stop)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -106,10 +107,13 @@ class DeployState:
     lost : (n,) bool, robots reported lost and not yet back.
     sent_v, sent_w : per tick, the commands after the safety layer.
     watchdog_ticks : (n,) int, ticks a robot was stopped by its watchdog.
+    sonar_ticks : (n,) int, ticks a robot was held because none of its sonars was heard.
     estop_ticks : int, ticks with the e-stop engaged (every robot stopped).
     estop : per tick, whether the e-stop was engaged.
     lost_all : the message when every robot was lost ("" otherwise).
-    shown, estop_shown : int, notices of the safety layer and e-stop events already reported.
+    shown : Counter, the safety layer's notices already reported (a multiset: the audit
+        merges several sources' notices, each growing on its own).
+    estop_shown : int, e-stop events already reported.
     rosout : called with (level, line) for each line reported, or None (``runtime.rosout``).
     """
 
@@ -122,10 +126,11 @@ class DeployState:
     sent_v: list[np.ndarray] = field(default_factory=list)
     sent_w: list[np.ndarray] = field(default_factory=list)
     watchdog_ticks: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    sonar_ticks: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     estop_ticks: int = 0
     estop: list[bool] = field(default_factory=list)
     lost_all: str = ""
-    shown: int = 0
+    shown: Counter[str] = field(default_factory=Counter)
     estop_shown: int = 0
     rosout: Callable[[int, str], None] | None = None
 
@@ -134,6 +139,7 @@ class DeployState:
         self.last_fresh = np.full(n, math.nan)
         self.lost = np.zeros(n, dtype=bool)
         self.watchdog_ticks = np.zeros(n, dtype=np.int64)
+        self.sonar_ticks = np.zeros(n, dtype=np.int64)
 
     def record(self, safe: SafeBackend, now: float, report: Callable[[str], None],
                estop_events: Sequence[str] = ()) -> None:
@@ -145,6 +151,7 @@ class DeployState:
         self.estop_ticks += int(safe.estop_engaged)
         self.estop.append(bool(safe.estop_engaged))
         self.watchdog_ticks += (~fresh).astype(np.int64)
+        self.sonar_ticks += safe.sonar.silent.astype(np.int64)
         self.last_fresh = np.where(fresh | np.isnan(self.last_fresh), now, self.last_fresh)
         for i in np.nonzero(fresh & self.lost)[0]:
             self.say(report, INFO, f"deploy: {self.names[i]}: fresh poses again")
@@ -154,9 +161,11 @@ class DeployState:
             self.say(report, WARN, f"deploy: {self.names[i]}: no fresh pose for "
                      f"{self.lost_timeout:g} s; stopped until its poses return")
             self.lost[i] = True
-        for line in safe.audit.notices[self.shown:]:
-            self.say(report, WARN, f"deploy: {line}")
-        self.shown = len(safe.audit.notices)
+        waiting = Counter(safe.audit.notices)
+        for line in safe.audit.notices:
+            if waiting[line] > self.shown[line]:
+                self.say(report, WARN, f"deploy: {line}")
+                self.shown[line] += 1
         for line in estop_events[self.estop_shown:]:
             self.say(report, WARN, f"deploy: {line}")
         self.estop_shown = len(estop_events)
@@ -216,8 +225,8 @@ def deploy(
     -------
     The loop's Dataset (see ``run_control_loop``) plus ``sent_forward_speed`` and
     ``sent_turn_rate`` (time, agent): the commands after the safety layer, ``estop_engaged``
-    (time), ``pose_rejections`` (agent, cause), ``watchdog_ticks`` (agent) and the
-    ``estop_ticks`` attribute.
+    (time), ``pose_rejections`` (agent, cause), ``watchdog_ticks`` (agent),
+    ``sonar_held_ticks`` (agent) and the ``estop_ticks`` attribute.
     Raises ``DdsFailure`` when DDS fails mid-run (every reachable robot sent zero first).
     """
     from biosteer.robots.loop import run_control_loop
@@ -262,7 +271,8 @@ def deploy(
             logger.close()
         raise
     safe = SafeBackend(backend, lab.period, lab.limits, lab.arena,
-                       estop=backend.estop_engaged if isinstance(backend, EstopBackend) else None)
+                       estop=backend.estop_engaged if isinstance(backend, EstopBackend) else None,
+                       sonar_required=lab.controller.sonar_avoid)
     wall = isinstance(backend, WallClockBackend)
     offset = backend.wall_offset if isinstance(backend, WallClockBackend) else 0.0
     state = DeployState(lab.names, float(offset), lost_timeout,
@@ -321,6 +331,9 @@ def deploy(
                          {"long_name": "pose samples rejected by the safety layer"}),
         watchdog_ticks=(("agent",), state.watchdog_ticks,
                         {"long_name": "ticks stopped by the pose watchdog"}),
+        sonar_held_ticks=(("agent",), state.sonar_ticks,
+                          {"long_name": "ticks held still because none of the robot's "
+                                        "sonars was heard"}),
         estop_engaged=(("time",), np.asarray(state.estop, dtype=bool)[: ds.sizes["time"]],
                        {"long_name": "the e-stop was engaged (every robot sent zero)"}),
     ).assign_coords(rejection_cause=list(REJECTION_CAUSES))

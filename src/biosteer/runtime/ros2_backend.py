@@ -2,7 +2,8 @@
 
 Per robot (topics from LAB.toml): ``geometry_msgs/PoseStamped`` in (best effort; or poses
 straight from a motion-capture system, see ``biosteer.runtime.mocap``), ``sensor_msgs/Range``
-in (best effort, one message per sonar, ``frame_id = "<robot>/sonar_<k>"``), and
+in (best effort, one message per sonar, ``frame_id = "<robot>/sonar_<k>"``, see
+``biosteer.runtime.sonar``), and
 ``geometry_msgs/Twist`` out (reliable, keep-last 10, ROS 2's default). The e-stop is a latched
 ``std_msgs/Bool`` (reliable, transient local): see ``Estop``.
 
@@ -26,7 +27,7 @@ from numpy.typing import NDArray
 from biosteer.robots.pose_audit import PoseAudit
 from biosteer.robots.protocol import AuditedSource, Command, PoseBatch
 from biosteer.robots.safety import SafetyLimits, TeleportGate, quaternion_problem
-from biosteer.runtime.cdr import PoseFields, boolean, pose_stamped, range_reading
+from biosteer.runtime.cdr import PoseFields, boolean, pose_stamped
 from biosteer.runtime.dds import (
     DdsConfig,
     best_effort_qos,
@@ -37,11 +38,10 @@ from biosteer.runtime.dds import (
     writer,
 )
 from biosteer.runtime.lab import Lab, RobotSpec
+from biosteer.runtime.sonar import SonarRings
+from biosteer.runtime.writer_lock import LOCK_AGE, WriterLock
 
 FloatArray = NDArray[np.float64]
-
-LOCK_AGE = 0.5
-"""s, a pose sample older than this on arrival does not make its writer a robot's source."""
 
 DEPTH = 1024
 """Samples each pose, sonar and e-stop reader keeps between two polls: a tick's worth at 25 k
@@ -129,7 +129,7 @@ class DdsPoseSource:
         self.audit = PoseAudit(self.names)
         """Samples rejected here, per robot and cause."""
         self._gate = TeleportGate(self._limits, self.audit)
-        self._writer: list[int | None] = [None] * n  # the writer each robot's poses come from
+        self._lock = WriterLock(self.names, self._readers, self.audit, "pose")
         self._position = np.zeros((n, 2))
         self._heading = np.zeros(n)
         self._stamp = np.full(n, -np.inf)
@@ -192,7 +192,7 @@ class DdsPoseSource:
             problem = self._gate.check(i, np.asarray(content[:2]), self._position[i],
                                        float(self._stamp[i]), stamp)
         if problem is None:
-            problem = self._source_problem(i, info, fresh=arrived - stamp <= LOCK_AGE)
+            problem = self._lock.problem(i, info, fresh=arrived - stamp <= LOCK_AGE)
         if problem is not None:
             self.audit.reject(problem, i)
             return
@@ -204,32 +204,6 @@ class DdsPoseSource:
         self._raw[i] = raw
         self._content[i] = content
         self._seen[i] = True
-
-    def _source_problem(self, i: int, info: Any, fresh: bool) -> str | None:
-        """``"foreign_writer"`` for a sample from another writer than the one robot ``i``'s
-        poses come from (the first whose fresh sample was accepted) while that one is still
-        matched; None otherwise (a new writer takes over once the first has gone). A stale
-        sample (older than ``LOCK_AGE`` on arrival) never makes its writer the source."""
-        handle = getattr(info, "publication_handle", None)
-        if handle is None:
-            return None
-        handle = int(handle) % 2**64
-        held = self._writer[i]
-        if handle == held:
-            return None
-        if held is None:
-            if fresh:
-                self._writer[i] = handle
-            return None
-        matched = {int(h) % 2**64 for h in self._readers[i].get_matched_publications()}
-        if held not in matched:
-            self._writer[i] = handle if fresh else None
-            self.audit.notices.append(f"{self.names[i]}: its pose writer has left; poses now "
-                                      "come from the next writer")
-            return None
-        self.audit.notice(f"foreign:{i}", f"{self.names[i]}: pose samples from a second writer "
-                          "on its topic are rejected (only the first writer's are used)")
-        return "foreign_writer"
 
     def close(self) -> None:
         """Drop the readers."""
@@ -317,7 +291,7 @@ class Ros2Backend:
     n_sonar : int, sonars per robot (columns of ``read_ranges``).
     poses : PoseSource; default: the robots' PoseStamped topics over DDS.
     estop_topic : std_msgs/Bool topic of the latched e-stop ("" = none), see ``Estop``.
-    sonar_max_age : s, a sonar reading older than this counts as no reading (``inf``).
+    sonar_max_age : s, a sonar reading older than this counts as no reading (``nan``).
     limits : SafetyLimits for the pose checks of the default pose source.
     estop_heartbeat : s, > 0: the e-stop's dead man's switch (see ``Estop``).
     arrival_stamps : the default pose source stamps poses on arrival (``stamp = "arrival"``).
@@ -327,7 +301,7 @@ class Ros2Backend:
                  poses: PoseSource | None = None, estop_topic: str = "/estop",
                  sonar_max_age: float = 1.0, limits: SafetyLimits | None = None,
                  estop_heartbeat: float = 0.0, arrival_stamps: bool = False) -> None:
-        from biosteer.runtime.messages import Range, Twist
+        from biosteer.runtime.messages import Twist
 
         self._names = tuple(r.name for r in robots)
         self._config = config
@@ -336,10 +310,8 @@ class Ros2Backend:
             config, [r.pose for r in robots], names=self._names, limits=limits,
             clock=self.clock, arrival_stamps=arrival_stamps)
         self._cmd = [writer(config, r.cmd_vel, Twist, reliable_qos()) for r in robots]
-        self._sonar = [reader(config, r.sonar, Range, best_effort_qos(DEPTH)) for r in robots]
-        self._ranges = np.full((len(robots), n_sonar), np.inf)
-        self._range_stamp = np.full((len(robots), n_sonar), -np.inf)
-        self._sonar_max_age = sonar_max_age
+        self._sonar = SonarRings(config, self._names, [r.sonar for r in robots], n_sonar,
+                                 sonar_max_age, self.clock, DEPTH)
         self.estop = (Estop(config, estop_topic, heartbeat=estop_heartbeat, clock=self.clock)
                       if estop_topic else None)
         self._twist = Twist
@@ -369,10 +341,10 @@ class Ros2Backend:
 
     @property
     def audit(self) -> PoseAudit:
-        """The pose source's rejections (``SafeBackend.audit`` merges them)."""
-        if isinstance(self._poses, AuditedSource):
-            return self._poses.audit
-        return PoseAudit(self._names)
+        """The pose source's rejections and the sonar topics' notices (``SafeBackend.audit``
+        merges them)."""
+        poses = self._poses.audit if isinstance(self._poses, AuditedSource) else None
+        return self._sonar.audit.merged(poses)
 
     @property
     def wall_offset(self) -> float:
@@ -401,33 +373,15 @@ class Ros2Backend:
             raise
 
     def read_ranges(self) -> FloatArray:
-        """(n, n_sonar) m: newest reading of each sonar; ``inf`` if none within
-        ``sonar_max_age`` (judged on arrival, a stamp only making it older)."""
+        """(n, n_sonar) m: newest reading of each sonar, ``inf`` where it sees nothing in
+        range, ``nan`` where none came within ``sonar_max_age`` (judged on arrival, a stamp
+        only making it older; see ``biosteer.runtime.sonar``)."""
         try:
-            return self._read_ranges()
+            return self._sonar.read()
         except Exception as err:
             if _is_dds_error(err):
                 raise self._fail(f"reading sonar failed ({err})") from None
             raise
-
-    def _read_ranges(self) -> FloatArray:
-        n_sonar = self._ranges.shape[1]
-        now = self.now()
-        for i, rd in enumerate(self._sonar):
-            for data, info in take_serialized(rd, DEPTH):
-                sample = range_reading(data) if info.valid_data else None
-                if sample is None:  # no Range in the bytes (counted nowhere: no pose)
-                    continue
-                k = _sonar_index(sample.frame_id)
-                if k is None or not 0 <= k < n_sonar:
-                    continue
-                stamp = min(now, self.clock.to_mono(sample.sec + 1e-9 * sample.nanosec))
-                if stamp >= self._range_stamp[i, k]:
-                    value = sample.range
-                    self._ranges[i, k] = value if math.isfinite(value) else np.inf
-                    self._range_stamp[i, k] = stamp
-        old = now - self._range_stamp > self._sonar_max_age
-        return np.where(old, np.inf, self._ranges)
 
     def send(self, command: Command) -> None:
         """Publish one Twist per robot (``linear.x`` m/s, ``angular.z`` rad/s).
@@ -490,11 +444,3 @@ def _is_dds_error(err: BaseException) -> bool:
     from cyclonedds.core import DDSException
 
     return isinstance(err, DDSException)
-
-
-def _sonar_index(frame_id: str) -> int | None:
-    """``"p1/sonar_3"`` -> 3; None when the frame id does not name a sonar index."""
-    _, sep, tail = frame_id.rpartition("_")
-    if not sep or not tail.isdigit():
-        return None
-    return int(tail)
