@@ -58,3 +58,49 @@ def test_the_order_disorder_sweep_file_loads():
     sweep = load_sweep(path)
     assert len(sweep.scenarios) == 90
     assert {s.initial.heading for s in sweep.scenarios} == {"aligned"}
+
+
+def test_an_interrupted_order_study_resumes_from_its_saved_runs(tmp_path):
+    """``biosteer order`` in a process of its own, stopped with SIGINT once two of its eight
+    runs are saved, then started again: it says it resumes, takes the saved runs, makes the
+    rest, and its order.nc equals an uninterrupted study's bit for bit; the runs' folder is
+    gone once the study is saved. A line per run reports the progress (stderr, not a tty)."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    import numpy as np
+
+    from biosteer.io.netcdf import load_result
+    from test_ros_procs import BIOSTEER
+
+    args = [BIOSTEER, "order", "--noise", "0.1,1", "--k", "3",
+            "--n", "100,200", "--seeds", "2", "--set", 'duration="30 s"']
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cut, whole = tmp_path / "cut", tmp_path / "whole"
+    first = subprocess.Popen([*args, "--out", str(cut)], env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    end = time.monotonic() + 120
+    while time.monotonic() < end and first.poll() is None:
+        if len(list((cut / "runs").glob("*.nc"))) >= 2:
+            break
+        time.sleep(0.05)
+    first.send_signal(signal.SIGINT)
+    _, err = first.communicate(timeout=60)
+    saved = len(list((cut / "runs").glob("*.nc")))
+    assert first.returncode != 0 and not (cut / "order.nc").exists(), err[-2000:]
+    assert 2 <= saved < 8, (saved, err[-2000:])
+    assert "tva-flocking: 1/8 runs (" in err, err[-2000:]
+    again = subprocess.run([*args, "--out", str(cut)], env=env, capture_output=True,
+                           text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert f"({saved} saved by an unfinished run: resuming)" in again.stderr, again.stderr
+    assert "8/8 runs (" in again.stderr and f"{saved} from saved runs)" in again.stderr
+    assert not (cut / "runs").exists()
+    fresh = subprocess.run([*args, "--out", str(whole)], env=env, capture_output=True,
+                           text=True, timeout=300)
+    assert fresh.returncode == 0, fresh.stderr[-2000:]
+    a, b = load_result(cut / "order.nc"), load_result(whole / "order.nc")
+    for name in ("polarization", "susceptibility"):
+        assert np.array_equal(a[name].values, b[name].values, equal_nan=True), name

@@ -10,6 +10,7 @@ from typing import Any
 import click
 
 from biosteer.cli.common import console, stdout, user_errors
+from biosteer.cli.study_runs import study_runs
 
 PROPAGATION = ("tva-turn-propagation", "ism-turn-propagation")
 
@@ -80,10 +81,13 @@ def propagation_cmd(scenarios: tuple[str, ...], seeds: int, overrides: tuple[str
             items = [*overrides, *scaled_overrides(side, int(table.get("n_agents", 8)),
                                                    n_agents)]
             sc = load_scenario(name, items)
-            console.print(f"{sc.name}: {sc.n_agents} agents, {seeds} seeds ...")
-            study = propagation_study(sc, range(seeds), one)
+            console.print(f"{sc.name}: {sc.n_agents} agents, {seeds} seeds")
+            # each run returns its measurement (the recorder's), which is what is saved
+            with study_runs(sc.name, seeds, out, f"propagation engine={engine}") as runs:
+                study = propagation_study(sc, range(seeds), runs.wrap(one))
         studies.append(study)
         save_result(study, out / f"{sc.name}.nc")
+        runs.finish()
     table_out = Table(title="turn propagation (mean ± std over the seeds with a fit)")
     for column in ("scenario", "K", "n", "alpha", "hops/s", "m/s", "alpha, metric",
                    "reached"):
@@ -146,11 +150,12 @@ def leaders_cmd(scenario: str, fractions: str, sizes: str, seeds: int,
         raise click.BadParameter("fractions are at most 1", param_hint="--fractions")
     with user_errors():
         sc = load_scenario(scenario, overrides)
-        console.print(f"{sc.name}: {len(f)} fractions x {len(n)} sizes x {seeds} seeds ...")
-        study = leadership_study(sc, f, n, range(seeds),
-                                 lambda case: run(case, backend=backend))
-    out.mkdir(parents=True, exist_ok=True)
+        console.print(f"{sc.name}: {len(f)} fractions x {len(n)} sizes x {seeds} seeds")
+        with study_runs(sc.name, len(f) * len(n) * seeds, out, f"leaders {backend}") as runs:
+            study = leadership_study(sc, f, n, range(seeds),
+                                     runs.wrap(lambda case: run(case, backend=backend)))
     save_result(study, out / "leaders.nc")
+    runs.finish()
     table = Table(title="accuracy cos(angle to g), mean ± std over seeds")
     table.add_column("fraction")
     for size in n:
@@ -193,10 +198,11 @@ def mmc_noise_cmd(levels: str, seeds: int, overrides: tuple[str, ...], out: Path
         raise click.BadParameter("levels must be >= 0", param_hint="--levels")
     with user_errors():
         scenarios = [load_scenario(name, overrides) for name in ("mmc-pure", "mmc-dissipative")]
-        console.print(f"MMC sensor noise: {len(eps)} levels x 2 laws x {seeds} seeds ...")
-        study = sensor_noise_study(scenarios, eps, range(seeds), run)
-    out.mkdir(parents=True, exist_ok=True)
+        console.print(f"MMC sensor noise: {len(eps)} levels x 2 laws x {seeds} seeds")
+        with study_runs("mmc-noise", len(eps) * 2 * seeds, out, "mmc-noise") as runs:
+            study = sensor_noise_study(scenarios, eps, range(seeds), runs.wrap(run))
     save_result(study, out / "mmc_noise.nc")
+    runs.finish()
     table = Table(title="final |E / E_ref - 1| and drift rate (1/s), mean over seeds")
     table.add_column("epsilon")
     for name in study["scenario"].values:
@@ -260,10 +266,10 @@ def order_cmd(scenario: str, noises: str, ks: str, sizes: str, seeds: int, large
         if sc.law != "tva":
             raise ValueError(f"law.name: the order study is for TVA, got {sc.law!r}")
         total = len(k_values) * len(d_r) * len(n_values) * seeds
-        console.print(f"{sc.name}: {total} runs ...")
-        study = order_study(sc, k_values, d_r, n_values, range(seeds), one)
-    out.mkdir(parents=True, exist_ok=True)
+        with study_runs(sc.name, total, out, f"order large_from={large_from}") as runs:
+            study = order_study(sc, k_values, d_r, n_values, range(seeds), runs.wrap(one))
     save_result(study, out / "order.nc")
+    runs.finish()
     table = Table(title="steady polarization, mean over seeds")
     table.add_column("K")
     table.add_column("D_r (rad^2/s)")
