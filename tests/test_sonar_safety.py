@@ -110,10 +110,13 @@ from biosteer.runtime import dds
 from biosteer.runtime.messages import ULTRASOUND, Header, Range, Time
 cfg = dds.DdsConfig.loopback(int(sys.argv[1]))
 topic, name, value, rate = sys.argv[2], sys.argv[3], float(sys.argv[4]), float(sys.argv[5])
+bad = len(sys.argv) > 6 and sys.argv[6] == "bad-stamp"  # nanosec >= 10^9
 out = dds.writer(cfg, topic, Range, dds.best_effort_qos())
 print("writing", flush=True)
 while True:
     stamp = Time.from_seconds(time.time())
+    if bad:
+        stamp = Time(stamp.sec, 2_000_000_000)
     for k in range(8):
         out.write(Range(Header(stamp, f"{name}/sonar_{k}"), ULTRASOUND, 0.26, 0.1, 5.0, value))
     time.sleep(1.0 / rate)
@@ -148,14 +151,19 @@ def _start(script: str, domain: int, *args: str) -> subprocess.Popen[str]:
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_a_flood_of_inf_from_a_second_writer_and_a_killed_driver_over_dds(domain: int) -> None:
-    """Over real DDS between processes: while the genuine driver (0.2 m on every sonar) runs,
-    a second participant's 200 rings/s of ``+inf`` never show; once the driver is killed
+    """Over real DDS between processes: a writer of malformed stamps (``nanosec >= 10^9``),
+    first on the topic, is never read and does not keep the genuine driver out; while the
+    driver (0.2 m on every sonar) runs, a second participant's 200 rings/s of ``+inf`` never
+    show; once the driver is killed
     (SIGKILL: no goodbye on the wire) the ring reads ``nan`` (unheard, which holds the
     robot) within ``max_age``, never ``inf`` (clear), until DDS reports the driver gone."""
-    reader = _start(READER, domain, "14")
-    genuine = hostile = None
+    reader = _start(READER, domain, "16")
+    genuine = hostile = junk = None
     try:
         assert reader.stdout is not None and reader.stdout.readline().strip() == "reading"
+        # first on the topic, but its stamps are malformed: never read, never the source
+        junk = _start(WRITER, domain, "/p1/sonar", "p1", "0.7", "20", "bad-stamp")
+        time.sleep(1.5)
         genuine = _start(WRITER, domain, "/p1/sonar", "p1", "0.2", "20")
         time.sleep(3.0)
         hostile = _start(WRITER, domain, "/p1/sonar", "p1", "inf", "200")
@@ -164,7 +172,7 @@ def test_a_flood_of_inf_from_a_second_writer_and_a_killed_driver_over_dds(domain
         genuine.kill()
         out, _ = reader.communicate(timeout=60)
     finally:
-        for proc in (genuine, hostile, reader):
+        for proc in (junk, genuine, hostile, reader):
             if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.wait(10)

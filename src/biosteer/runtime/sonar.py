@@ -64,8 +64,8 @@ class SonarRings:
         for i, rd in enumerate(self._readers):
             for data, info in take_serialized(rd, self._depth):
                 sample = range_reading(data) if info.valid_data else None
-                if sample is None:  # no Range in the bytes
-                    continue
+                if sample is None or not 0 <= sample.nanosec < 1_000_000_000:
+                    continue  # no Range in the bytes, or a malformed stamp
                 k = sonar_index(sample.frame_id)
                 if k is None or not 0 <= k < n_sonar:
                     continue
