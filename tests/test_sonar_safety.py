@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from biosteer.robots.pose_audit import PoseAudit
-from biosteer.robots.sonar_watch import START_GRACE, SonarWatch
+from biosteer.robots.sonar_watch import START_GRACE, SonarWatch, wait_for_sonar
 from biosteer.runtime.sonar import reading_value, sonar_index
 from test_ros_procs import ROOT, dds_env, domain_fixture  # noqa: F401 - the `domain` fixture
 
@@ -102,6 +102,35 @@ def test_safe_backend_sends_zero_to_a_robot_without_sonar() -> None:
     ramp = sent[False][0]
     assert ramp > 0 and sent[False] == [ramp, ramp]
     assert sent[True] == [0.0, ramp]
+
+
+def test_a_run_waits_for_the_rings_before_its_first_tick_at_most_the_grace() -> None:
+    """``wait_for_sonar`` returns at once when every ring is heard, when a ring is heard
+    part way (the driver found after the poses), and gives up after ``START_GRACE`` on the
+    backend's clock when one never is."""
+    from biosteer.testbed.config import TestbedConfig
+    from biosteer.testbed.kinematic import KinematicBackend
+
+    class LateSonar(KinematicBackend):
+        heard_at = 0.5
+
+        def read_ranges(self):  # type: ignore[no-untyped-def]
+            ranges = super().read_ranges()
+            if self.now() < self.heard_at:
+                ranges[1] = np.nan
+            return ranges
+
+    def backend(heard_at: float) -> LateSonar:
+        robots = LateSonar(np.array([[0.0, 0.0], [3.0, 0.0]]), np.zeros(2), TestbedConfig())
+        robots.heard_at = heard_at
+        return robots
+
+    now = backend(0.0)
+    assert wait_for_sonar(now) and now.now() == 0.0
+    late = backend(0.5)
+    assert wait_for_sonar(late) and 0.5 <= late.now() < 0.6
+    never = backend(math.inf)
+    assert not wait_for_sonar(never) and START_GRACE <= never.now() < START_GRACE + 0.1
 
 
 WRITER = r"""

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from biosteer.robots.pose_audit import PoseAudit
+from biosteer.robots.protocol import RobotBackend
 
 START_GRACE = 2.0
 """s from the first look before a robot never heard from is reported (DDS discovery of a
@@ -70,3 +71,20 @@ class SonarWatch:
                 "avoidance would be blind; controller.sonar_avoid = false for robots without "
                 "sonar)")
         self.silent = silent
+
+
+def wait_for_sonar(backend: RobotBackend, timeout: float = START_GRACE,
+                   poll: float = 0.02) -> bool:
+    """Poll ``backend.read_ranges`` until every robot's ring has been heard (no row all
+    ``nan``) or ``timeout`` s have passed on the backend's clock; True if every ring was.
+    Before a run's first tick: a driver discovered after the poses would otherwise hold its
+    robot for a tick or two for want of sonar; one that is not heard by then is held."""
+    end = backend.now() + timeout
+    while True:
+        ranges = np.asarray(backend.read_ranges(), dtype=float)
+        if ranges.ndim != 2 or ranges.shape[1] == 0 or not np.all(np.isnan(ranges), axis=1).any():
+            return True
+        now = backend.now()
+        if now >= end:
+            return False
+        backend.wait_until(min(end, now + poll))

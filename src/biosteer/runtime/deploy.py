@@ -266,6 +266,10 @@ def deploy(
             backend = Ros2Backend.from_lab(lab, wait=start_timeout)
         if isinstance(backend, EstopBackend):
             backend.settle_estop()  # a held e-stop reaches us before anything moves
+        if lab.controller.sonar_avoid:
+            from biosteer.robots.sonar_watch import wait_for_sonar
+
+            wait_for_sonar(backend)  # the rings a tick would otherwise miss (at most 2 s)
     except BaseException:
         if logger is not None:
             logger.close()
