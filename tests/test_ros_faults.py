@@ -238,14 +238,20 @@ from biosteer.runtime import dds
 from biosteer.runtime.messages import Bool
 cfg = dds.DdsConfig.loopback(int(sys.argv[1]))
 w = dds.writer(cfg, "/estop", Bool, dds.reliable_qos())  # ROS 2 default QoS: volatile
-time.sleep(1.0)  # discovery
+# as `ros2 topic pub` waits for a matching subscription: a volatile sample written before
+# deploy's reader matched is lost (a fixed 1 s lost the one true among a flood of false once,
+# on a loaded machine, where discovery took longer)
+end = time.monotonic() + 20.0
+while not w.get_matched_subscriptions() and time.monotonic() < end:
+    time.sleep(0.02)
+time.sleep(0.2)
 for _ in range(int(sys.argv[2])):
     w.write(Bool(True))
     time.sleep(0.05)
 print("done", flush=True)
 """
 """``ros2 topic pub [--once] /estop std_msgs/msg/Bool '{data: true}'`` as a ROS 2 node sends
-it (argv: domain, how many)."""
+it, once deploy's e-stop reader has matched (argv: domain, how many)."""
 
 FALSE_FLOOD = """
 import sys, time

@@ -215,10 +215,12 @@ class Estop:
 
     - ``true`` on ``topic`` (``std_msgs/Bool``) from any writer engages it at once: it is
       read reliable + transient local, so a controller started later sees the value a live
-      writer holds (``biosteer estop engage`` holds it until released), and best effort +
-      volatile, which matches every writer (``ros2 topic pub`` included); both keep the last
-      ``DEPTH`` samples, read from their bytes, so a ``true`` is read even among
-      thousands of ``false`` a second;
+      writer holds (``biosteer estop engage`` holds it until released), best effort +
+      volatile, which matches every writer, and reliable + volatile, which a reliable writer
+      (``ros2 topic pub``'s default) retransmits to until its ``true`` has arrived (best
+      effort alone can lose it in transit, among a flood); each keeps the last ``DEPTH``
+      samples, read from their bytes, so a ``true`` is read even among thousands of
+      ``false`` a second;
     - a ``false`` on ``topic`` does not release it; only ``true`` on ``topic + "/release"``
       (reliable, volatile: ``biosteer estop release``) does, and only an e-stop engaged by a
       sample written before that release;
@@ -234,9 +236,11 @@ class Estop:
 
         self.clock = clock or ControllerClock()
         # transient local: the value a live writer holds; best effort + volatile: matches
-        # every writer (a plain `ros2 topic pub /estop ...` is reliable and volatile)
+        # every writer; reliable + volatile: a plain `ros2 topic pub /estop ...` (reliable and
+        # volatile) retransmits to it, so its one `true` is not lost in transit
         self._engage = [reader(config, topic, Bool, latched_qos(DEPTH)),
-                        reader(config, topic, Bool, best_effort_qos(DEPTH))]
+                        reader(config, topic, Bool, best_effort_qos(DEPTH)),
+                        reader(config, topic, Bool, reliable_qos(DEPTH))]
         self._release = reader(config, release_topic(topic), Bool, reliable_qos())
         self._ready = self.clock.now() + settle
         self._heartbeat = heartbeat
