@@ -500,3 +500,47 @@ def test_samples_that_hold_no_message_are_counted_and_stop_nothing(
     assert ds["pose_rejections"].values[1:].sum() == 0
     assert "p1: pose samples that hold no PoseStamped are rejected" in log.read_text()
     assert ds["pose_valid"].values[-25:].mean() > 0.8
+
+
+BEHIND = r"""
+import json, sys, time
+from biosteer.runtime import dds
+from biosteer.runtime.messages import Header, Point, Pose, PoseStamped, Quaternion, Time
+from biosteer.runtime.ros2_backend import DdsPoseSource
+cfg = dds.DdsConfig.loopback(int(sys.argv[1]))
+topics = ["/p1/pose", "/p2/pose"]
+source = DdsPoseSource(cfg, topics, names=["p1", "p2"])
+out = [dds.writer(cfg, t, PoseStamped, dds.best_effort_qos()) for t in topics]
+time.sleep(1.0)  # discovery
+def write(k):
+    for wr, lag in zip(out, (0.0, 3.0)):  # p2's clock 3 s behind
+        stamp = Time.from_seconds(time.time() - lag)
+        wr.write(PoseStamped(Header(stamp, "world"),
+                             Pose(Point(0.001 * k, 0.0, 0.0), Quaternion(0.0, 0.0, 0.0, 1.0))))
+for k in range(75):  # 1.5 s of poses wait in the queue, as during deploy's e-stop settling
+    write(k)
+    time.sleep(0.02)
+source.latest()
+for k in range(75, 100):
+    write(k)
+    time.sleep(0.02)
+    source.latest()
+print(json.dumps({"notices": source.audit.notices, "seen": source.latest().valid.tolist()}))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(60)
+def test_poses_that_waited_in_the_queue_are_not_taken_for_a_clock_behind(domain: int) -> None:
+    """The "pose stamps behind this computer's clock" notice is judged on the newest sample
+    a poll accepts: 1.5 s of genuine poses queued before the first poll (deploy's e-stop
+    settling did this at every start against the test-bed: "1.03 s behind") say nothing,
+    a source whose clock is 3 s behind is still told once."""
+    done = subprocess.run([sys.executable, "-c", BEHIND, str(domain)], env=dds_env(domain),
+                          capture_output=True, text=True, timeout=40, cwd=ROOT)
+    lines = [ln for ln in done.stdout.splitlines() if ln.startswith("{")]
+    assert lines, done.stderr[-2000:]
+    got = json.loads(lines[-1])
+    assert got["seen"] == [True, True], got
+    behind = [n for n in got["notices"] if "behind this computer's clock" in n]
+    assert len(behind) == 1 and behind[0].startswith("p2: pose stamps 3.0"), got["notices"]

@@ -140,6 +140,7 @@ class DdsPoseSource:
     def latest(self) -> PoseBatch:
         """Take every waiting sample, check each, keep the newest accepted one per robot."""
         for i, rd in enumerate(self._readers):
+            held = self._stamp[i]
             for data, info in take_serialized(rd, self._depth):
                 if not info.valid_data:
                     continue
@@ -150,6 +151,12 @@ class DdsPoseSource:
                                       "hold no PoseStamped are rejected")
                     continue
                 self._offer(i, fields, info, self.clock.now())
+            # judged on the newest accepted sample: the first poll's older ones only waited
+            # in the reader's queue (deploy's e-stop settling), their age says nothing of clocks
+            behind = self.clock.now() - self._stamp[i]
+            if not self._arrival and self._stamp[i] > held and behind > 1.0:
+                self.audit.notice(f"behind:{i}", f"{self.names[i]}: pose stamps {behind:.3f} s "
+                                  "behind this computer's clock (poses that old are stale)")
         return PoseBatch(self._position.copy(), self._heading.copy(), self._stamp.copy(),
                          self._seen.copy())
 
@@ -180,9 +187,6 @@ class DdsPoseSource:
                 if content != self._content[i]:
                     self.audit.reject("duplicate_stamp", i)
                 return  # the same sample again
-            if -ahead > 1.0:
-                self.audit.notice(f"behind:{i}", f"{self.names[i]}: pose stamps {-ahead:.3f} s "
-                                  "behind this computer's clock (poses that old are stale)")
         if not all(math.isfinite(c) for c in content[:2]):
             self.audit.reject("non_finite", i)
             return
