@@ -57,13 +57,13 @@ def test_a_silent_ring_is_held_and_reported_once_per_episode() -> None:
     watch.observe(np.array([[NAN, NAN], [0.3, NAN]]), 4.0)
     assert watch.silent.tolist() == [True, False]
     assert audit.notices[1:] == [
-        "p2: sonar heard again; moving",
+        "p2: sonar heard again",
         "p1: its sonar went silent; held still until its sonar is heard (sonar avoidance "
         "would be blind; controller.sonar_avoid = false for robots without sonar)"]
     watch.observe(np.array([[NAN, NAN], [0.3, NAN]]), 5.0)
     assert len(audit.notices) == 3  # told once
     watch.observe(np.array([[1.0, NAN], [NAN, NAN]]), 6.0)
-    assert audit.notices[3:] == ["p1: sonar heard again; moving",
+    assert audit.notices[3:] == ["p1: sonar heard again",
                                  audit.notices[2].replace("p1:", "p2:")]
 
 

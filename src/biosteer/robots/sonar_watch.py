@@ -55,7 +55,7 @@ class SonarWatch:
         silent = np.all(np.isnan(ranges), axis=1)
         for i in np.nonzero(~silent & self.silent)[0]:
             if self._told[i]:
-                self.audit.notices.append(f"{self.names[i]}: sonar heard again; moving")
+                self.audit.notices.append(f"{self.names[i]}: sonar heard again")
             self._told[i] = False
         self.heard |= ~silent
         for i in np.nonzero(silent & ~self._told)[0]:

@@ -161,8 +161,9 @@ class DeployState:
             self.say(report, WARN, f"deploy: {self.names[i]}: no fresh pose for "
                      f"{self.lost_timeout:g} s; stopped until its poses return")
             self.lost[i] = True
-        waiting = Counter(safe.audit.notices)
-        for line in safe.audit.notices:
+        notices = safe.audit.notices
+        waiting = Counter(notices)
+        for line in notices:
             if waiting[line] > self.shown[line]:
                 self.say(report, WARN, f"deploy: {line}")
                 self.shown[line] += 1
