@@ -306,8 +306,11 @@ def test_a_wall_clock_step_changes_nothing_on_cmd_vel(tmp_path: Path, domain: in
     # zero at 25 Hz, which is the watchdog's work, not a gap: checked in the results)
     driven = probe[(probe[:, 0] >= moving[0, 0]) & (probe[:, 0] <= moving[-1, 0]), 0]
     assert np.diff(driven).max() < 1.0, f"cmd_vel gap of {np.diff(driven).max():.2f} s"
+    # (and a test-bed starved for more than the sonar's 1 s holds a robot until its sonar is
+    # heard again, up to a sonar period after its poses return: the sonar watch's work)
     stopped = ds["sent_forward_speed"].values == 0
-    assert not np.any(stopped & ds["pose_valid"].values), "a robot stopped on a fresh pose"
+    unexplained = stopped & ds["pose_valid"].values & ~ds["sonar_held"].values
+    assert not np.any(unexplained), "a robot stopped on a fresh pose with its sonar heard"
     assert len(probe) >= 0.8 * 25 * (probe[-1, 0] - probe[0, 0])
 
 

@@ -108,6 +108,7 @@ class DeployState:
     sent_v, sent_w : per tick, the commands after the safety layer.
     watchdog_ticks : (n,) int, ticks a robot was stopped by its watchdog.
     sonar_ticks : (n,) int, ticks a robot was held because none of its sonars was heard.
+    sonar_held : per tick, (n,) bool, the robots so held.
     estop_ticks : int, ticks with the e-stop engaged (every robot stopped).
     estop : per tick, whether the e-stop was engaged.
     lost_all : the message when every robot was lost ("" otherwise).
@@ -127,6 +128,7 @@ class DeployState:
     sent_w: list[np.ndarray] = field(default_factory=list)
     watchdog_ticks: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     sonar_ticks: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    sonar_held: list[np.ndarray] = field(default_factory=list)
     estop_ticks: int = 0
     estop: list[bool] = field(default_factory=list)
     lost_all: str = ""
@@ -152,6 +154,7 @@ class DeployState:
         self.estop.append(bool(safe.estop_engaged))
         self.watchdog_ticks += (~fresh).astype(np.int64)
         self.sonar_ticks += safe.sonar.silent.astype(np.int64)
+        self.sonar_held.append(safe.sonar.silent.copy())
         self.last_fresh = np.where(fresh | np.isnan(self.last_fresh), now, self.last_fresh)
         for i in np.nonzero(fresh & self.lost)[0]:
             self.say(report, INFO, f"deploy: {self.names[i]}: fresh poses again")
@@ -227,7 +230,8 @@ def deploy(
     The loop's Dataset (see ``run_control_loop``) plus ``sent_forward_speed`` and
     ``sent_turn_rate`` (time, agent): the commands after the safety layer, ``estop_engaged``
     (time), ``pose_rejections`` (agent, cause), ``watchdog_ticks`` (agent),
-    ``sonar_held_ticks`` (agent) and the ``estop_ticks`` attribute.
+    ``sonar_held`` (time, agent), ``sonar_held_ticks`` (agent) and the ``estop_ticks``
+    attribute.
     Raises ``DdsFailure`` when DDS fails mid-run (every reachable robot sent zero first).
     """
     from biosteer.robots.loop import run_control_loop
@@ -336,6 +340,8 @@ def deploy(
                          {"long_name": "pose samples rejected by the safety layer"}),
         watchdog_ticks=(("agent",), state.watchdog_ticks,
                         {"long_name": "ticks stopped by the pose watchdog"}),
+        sonar_held=(a, np.asarray(state.sonar_held, dtype=bool)[: ds.sizes["time"]],
+                    {"long_name": "held still: none of the robot's sonars was heard"}),
         sonar_held_ticks=(("agent",), state.sonar_ticks,
                           {"long_name": "ticks held still because none of the robot's "
                                         "sonars was heard"}),
