@@ -221,9 +221,9 @@ def test_estop_topic_stops_every_robot_until_released(tmp_path: Path, domain: in
     later = np.nonzero(engaged[first_free:])[0] + first_free
     assert later.size >= 45, "50 logged ticks under the e-stop, a `false` among them"
     assert later[-1] - later[0] + 1 == later.size, "one stretch: a false does not release"
-    # outside the e-stop a robot stops only when its watchdog says so
+    # outside the e-stop a robot stops only when its watchdog (or its unheard sonar) says so
     free = ~engaged
-    moving = (v > 0) | ~valid
+    moving = (v > 0) | ~valid | ds["sonar_held"].values
     assert np.all(moving[free])
     after = slice(later[-1] + 1, None)
     assert np.mean(valid[after]) > 0.5, "the test-bed kept publishing"
