@@ -180,18 +180,21 @@ def _start(script: str, domain: int, *args: str) -> subprocess.Popen[str]:
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_a_flood_of_inf_from_a_second_writer_and_a_killed_driver_over_dds(domain: int) -> None:
-    """Over real DDS between processes: a writer of malformed stamps (``nanosec >= 10^9``),
-    first on the topic, is never read and does not keep the genuine driver out; while the
+    """Over real DDS between processes: writers of malformed stamps (``nanosec >= 10^9``) and
+    of ``nan`` ranges, first on the topic, are never read and do not keep the genuine driver
+    out; while the
     driver (0.2 m on every sonar) runs, a second participant's 200 rings/s of ``+inf`` never
     show; once the driver is killed
     (SIGKILL: no goodbye on the wire) the ring reads ``nan`` (unheard, which holds the
     robot) within ``max_age``, never ``inf`` (clear), until DDS reports the driver gone."""
     reader = _start(READER, domain, "16")
-    genuine = hostile = junk = None
+    genuine = hostile = junk = erroneous = None
     try:
         assert reader.stdout is not None and reader.stdout.readline().strip() == "reading"
-        # first on the topic, but its stamps are malformed: never read, never the source
+        # first on the topic, but malformed stamps, or nan (REP 117: an erroneous reading):
+        # never read, never the source
         junk = _start(WRITER, domain, "/p1/sonar", "p1", "0.7", "20", "bad-stamp")
+        erroneous = _start(WRITER, domain, "/p1/sonar", "p1", "nan", "20")
         time.sleep(1.5)
         genuine = _start(WRITER, domain, "/p1/sonar", "p1", "0.2", "20")
         time.sleep(3.0)
@@ -201,7 +204,7 @@ def test_a_flood_of_inf_from_a_second_writer_and_a_killed_driver_over_dds(domain
         genuine.kill()
         out, _ = reader.communicate(timeout=60)
     finally:
-        for proc in (junk, genuine, hostile, reader):
+        for proc in (junk, erroneous, genuine, hostile, reader):
             if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.wait(10)

@@ -69,12 +69,14 @@ class SonarRings:
                 k = sonar_index(sample.frame_id)
                 if k is None or not 0 <= k < n_sonar:
                     continue
+                value = reading_value(sample.range)
+                if value is None:  # no reading: nor does its writer become the source
+                    continue
                 stamp = min(now, self.clock.to_mono(sample.sec + 1e-9 * sample.nanosec))
                 if self._lock.problem(i, info, fresh=now - stamp <= LOCK_AGE) is not None:
                     self.foreign[i] += 1
                     continue
-                value = reading_value(sample.range)
-                if value is not None and stamp >= self._stamp[i, k]:
+                if stamp >= self._stamp[i, k]:
                     self._ranges[i, k] = value
                     self._stamp[i, k] = stamp
         old = now - self._stamp > self.max_age
