@@ -219,9 +219,12 @@ def test_a_flood_of_inf_from_a_second_writer_and_a_killed_driver_over_dds(domain
     unheard = np.array([r == ["nan"] * 8 for r in row])
     first = int(np.argmax(ok))
     assert any(ok) and t[first] < killed - 3.0, "the genuine driver was read"
-    # nothing but the genuine ring, or silence, until the driver has been reported gone
+    # nothing but the genuine ring's readings, or silence, on every sonar until the driver has
+    # been reported gone (a poll may fall within a ring: some sonars heard, the rest not yet)
+    genuine_or_unheard = {"nan", 0.2, float(np.float32(0.2))}
     before_left = ~left
-    assert all(ok[i] or unheard[i] for i in range(len(row)) if before_left[i]), row[::25]
+    assert all(set(row[i]) <= genuine_or_unheard for i in range(len(row)) if before_left[i]), \
+        [r for i, r in enumerate(row) if before_left[i] and not set(r) <= genuine_or_unheard][:3]
     alive = (t >= t[first]) & (t < killed)
     assert np.mean(np.array(ok)[alive]) > 0.97
     after = (t > killed + 1.0 + 0.3) & before_left

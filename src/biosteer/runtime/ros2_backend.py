@@ -48,6 +48,10 @@ DEPTH = 1024
 samples/s, so a flood on one topic does not push the genuine samples out before they are read
 (read from their bytes, ``biosteer.runtime.cdr``, they cost ~0.4-9 us each)."""
 
+ESTOP_POLL = 0.004
+"""s between two takes of the e-stop's samples while the loop waits for its next tick: its
+readers then drain DEPTH samples every 4 ms (256 k/s) instead of every 40 ms (25.6 k/s)."""
+
 EXIT_DDS_FAILURE = 4
 """Exit code of ``biosteer deploy`` when DDS fails mid-run (``DdsFailure``)."""
 
@@ -249,30 +253,39 @@ class Estop:
         self._ready = self.clock.now() + settle
         self._heartbeat = heartbeat
         self._last_false = -math.inf
+        self._released = -math.inf  # the newest release's source stamp
         self.latched = False
         """Whether a ``true`` has engaged it and no release has come since."""
         self.events: list[str] = []
         """One line per engagement and release, for the operator."""
 
-    def engaged(self) -> bool:
-        """Poll the topics; True while latched, settling, or (heartbeat mode) without a fresh
-        heartbeat."""
+    def poll(self) -> None:
+        """Take what the readers hold: a release, a ``true`` (latch), a ``false`` (the
+        heartbeat). Called by ``engaged`` and, between ticks, by ``Ros2Backend.wait_until``
+        every ``ESTOP_POLL`` s: a reader keeps ``DEPTH`` samples, so a flood of ``false``
+        beyond ``DEPTH`` a tick would otherwise push a ``true`` out before the tick read it."""
         now = self.clock.now()
-        released = -math.inf
         for data, info in take_serialized(self._release, 64):
             if info.valid_data and boolean(data):
-                released = max(released, float(info.source_timestamp))
-        if released > -math.inf and self.latched:
-            self.latched = False
-            self.events.append("e-stop released")
+                stamp = float(info.source_timestamp)
+                if stamp > self._released and self.latched:
+                    self.latched = False
+                    self.events.append("e-stop released")
+                self._released = max(self._released, stamp)
         for data, info in [s for rd in self._engage for s in take_serialized(rd, DEPTH)]:
             value = boolean(data) if info.valid_data else None
-            if value and float(info.source_timestamp) > released:
+            if value and float(info.source_timestamp) > self._released:
                 if not self.latched:
                     self.events.append("e-stop engaged")
                 self.latched = True
             elif value is False:
                 self._last_false = now
+
+    def engaged(self) -> bool:
+        """Poll the topics; True while latched, settling, or (heartbeat mode) without a fresh
+        heartbeat."""
+        self.poll()
+        now = self.clock.now()
         stale = self._heartbeat > 0 and now - self._last_false > self._heartbeat
         return self.latched or now < self._ready or stale
 
@@ -364,12 +377,20 @@ class Ros2Backend:
         return self.clock.now()
 
     def wait_until(self, t: float) -> None:
-        """Sleep until the monotonic clock reads ``t``."""
+        """Sleep until the monotonic clock reads ``t``, taking the e-stop's samples every
+        ``ESTOP_POLL`` s meanwhile (see ``Estop.poll``; a failing read is left to the next
+        ``estop_engaged``, which counts it as engaged)."""
         while True:
             left = t - self.clock.now()
             if left <= 0:
                 return
-            time.sleep(left)
+            if self.estop is not None:
+                try:
+                    self.estop.poll()
+                except Exception as err:
+                    if not _is_dds_error(err):
+                        raise
+            time.sleep(min(left, ESTOP_POLL))
 
     def read_poses(self) -> PoseBatch:
         """The pose source's newest accepted poses (stamps on the monotonic clock)."""
