@@ -23,6 +23,14 @@ START_GRACE = 2.0
 driver that is running takes up to ~1 s); it is held meanwhile all the same."""
 
 
+def unheard(ranges: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """(n,) bool: the robots of ``ranges`` (n, n_sonar) none of whose sonars was heard (all
+    ``nan``); none for robots without sonars (no columns)."""
+    if ranges.ndim != 2 or ranges.shape[1] == 0:
+        return np.zeros(ranges.shape[0] if ranges.ndim else 0, dtype=bool)
+    return np.all(np.isnan(ranges), axis=1)
+
+
 class SonarWatch:
     """Which robots are held for want of sonar.
 
@@ -47,12 +55,12 @@ class SonarWatch:
     def observe(self, ranges: NDArray[np.float64], now: float) -> None:
         """Read one tick's ``ranges`` (n, n_sonar) at time ``now`` (s); a robot without
         sonars (no columns) is never held."""
-        if not self.required or ranges.ndim != 2 or ranges.shape[1] == 0:
+        if not self.required:
             self.silent[:] = False
             return
         if np.isnan(self._start):
             self._start = now
-        silent = np.all(np.isnan(ranges), axis=1)
+        silent = unheard(ranges)
         for i in np.nonzero(~silent & self.silent)[0]:
             if self._told[i]:
                 self.audit.notices.append(f"{self.names[i]}: sonar heard again")
@@ -81,8 +89,7 @@ def wait_for_sonar(backend: RobotBackend, timeout: float = START_GRACE,
     robot for a tick or two for want of sonar; one that is not heard by then is held."""
     end = backend.now() + timeout
     while True:
-        ranges = np.asarray(backend.read_ranges(), dtype=float)
-        if ranges.ndim != 2 or ranges.shape[1] == 0 or not np.all(np.isnan(ranges), axis=1).any():
+        if not unheard(np.asarray(backend.read_ranges(), dtype=float)).any():
             return True
         now = backend.now()
         if now >= end:

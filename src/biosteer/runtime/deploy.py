@@ -107,8 +107,7 @@ class DeployState:
     lost : (n,) bool, robots reported lost and not yet back.
     sent_v, sent_w : per tick, the commands after the safety layer.
     watchdog_ticks : (n,) int, ticks a robot was stopped by its watchdog.
-    sonar_ticks : (n,) int, ticks a robot was held because none of its sonars was heard.
-    sonar_held : per tick, (n,) bool, the robots so held.
+    sonar_held : per tick, (n,) bool, the robots held because none of their sonars was heard.
     estop_ticks : int, ticks with the e-stop engaged (every robot stopped).
     estop : per tick, whether the e-stop was engaged.
     lost_all : the message when every robot was lost ("" otherwise).
@@ -127,7 +126,6 @@ class DeployState:
     sent_v: list[np.ndarray] = field(default_factory=list)
     sent_w: list[np.ndarray] = field(default_factory=list)
     watchdog_ticks: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    sonar_ticks: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     sonar_held: list[np.ndarray] = field(default_factory=list)
     estop_ticks: int = 0
     estop: list[bool] = field(default_factory=list)
@@ -141,7 +139,6 @@ class DeployState:
         self.last_fresh = np.full(n, math.nan)
         self.lost = np.zeros(n, dtype=bool)
         self.watchdog_ticks = np.zeros(n, dtype=np.int64)
-        self.sonar_ticks = np.zeros(n, dtype=np.int64)
 
     def record(self, safe: SafeBackend, now: float, report: Callable[[str], None],
                estop_events: Sequence[str] = ()) -> None:
@@ -153,7 +150,6 @@ class DeployState:
         self.estop_ticks += int(safe.estop_engaged)
         self.estop.append(bool(safe.estop_engaged))
         self.watchdog_ticks += (~fresh).astype(np.int64)
-        self.sonar_ticks += safe.sonar.silent.astype(np.int64)
         self.sonar_held.append(safe.sonar.silent.copy())
         self.last_fresh = np.where(fresh | np.isnan(self.last_fresh), now, self.last_fresh)
         for i in np.nonzero(fresh & self.lost)[0]:
@@ -342,7 +338,7 @@ def deploy(
                         {"long_name": "ticks stopped by the pose watchdog"}),
         sonar_held=(a, np.asarray(state.sonar_held, dtype=bool)[: ds.sizes["time"]],
                     {"long_name": "held still: none of the robot's sonars was heard"}),
-        sonar_held_ticks=(("agent",), state.sonar_ticks,
+        sonar_held_ticks=(("agent",), _held_ticks(state.sonar_held, len(lab.names)),
                           {"long_name": "ticks held still because none of the robot's "
                                         "sonars was heard"}),
         estop_engaged=(("time",), np.asarray(state.estop, dtype=bool)[: ds.sizes["time"]],
@@ -355,3 +351,10 @@ def deploy(
         ds.attrs["stopped_by"] = "lost poses"
         raise LostPoses(state.lost_all, ds)
     return ds
+
+
+def _held_ticks(held: Sequence[np.ndarray], n: int) -> np.ndarray:
+    """(n,) int, ticks each robot was held for want of sonar (every recorded tick)."""
+    if not held:
+        return np.zeros(n, dtype=np.int64)
+    return np.asarray(held, dtype=np.int64).sum(axis=0)
