@@ -397,14 +397,17 @@ lab = load_lab(sys.argv[1], ["dds.domain_id=" + sys.argv[2]])
 dds.configure(lab.dds)
 backend = Ros2Backend(lab.robots, lab.dds, n_sonar=8, estop_topic="")
 print("ready", flush=True)
-time.sleep(3.0)  # discovery and the first rings
+deadline = time.monotonic() + 20.0  # the writer's start, discovery and its first ring
+while time.monotonic() < deadline and not np.any(backend.read_ranges()[0] == np.float32(0.5)):
+    time.sleep(0.01)
 seen = []
-for _ in range(100):  # 4 s of ticks
+for _ in range(100):  # 4 s of ticks from the first ring heard, all within the flood
     seen.append(float(np.mean(backend.read_ranges()[0] == np.float32(0.5))))
     time.sleep(0.04)
 print(json.dumps(seen), flush=True)
 """
-"""A controller's sonar reading of p1, tick by tick: the fraction of its 8 sonars at 0.5 m."""
+"""A controller's sonar reading of p1, tick by tick from the first ring it heard: the fraction of
+its 8 sonars at 0.5 m."""
 
 
 @pytest.mark.slow
