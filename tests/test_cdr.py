@@ -183,3 +183,18 @@ def test_bool_reads_as_cyclonedds_reads_it() -> None:
             data = head + bytes([byte]) + b"\0\0\0"
             assert cdr.boolean(data) is Bool.deserialize(data).data
     assert cdr.boolean(b"\0\x01\0\0") is None and cdr.boolean(b"\0\x02\0\0\x01") is None
+
+
+def test_every_stamp_is_read_by_one_conversion() -> None:
+    """Poses, sonar, sent messages and logged ticks all read a stamp through
+    ``cdr.stamp_seconds``: in range it is sec + nanosec / 10^9, out of range it is malformed."""
+    assert cdr.stamp_seconds(1_700_000_000, 999_999_999) == 1_700_000_000 + 0.999999999
+    assert cdr.stamp_seconds(-3, 0) == -3.0
+    for nanosec in (1_000_000_000, 2**32 - 1, -1):
+        assert cdr.stamp_seconds(5, nanosec) is None
+        with pytest.raises(ValueError, match=r"stamp.nanosec = .*must be in \[0, 10\^9\)"):
+            cdr.checked_seconds(5, nanosec)
+    t = Time.from_seconds(1_700_000_000.25)
+    assert t.to_seconds() == cdr.stamp_seconds(t.sec, t.nanosec) == 1_700_000_000.25
+    with pytest.raises(ValueError, match="stamp.nanosec"):
+        Time(1, 1_000_000_000).to_seconds()

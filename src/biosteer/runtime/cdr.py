@@ -34,6 +34,26 @@ _POSE = {o: struct.Struct(o + "7d") for o in "<>"}  # position x, y, z; orientat
 _RANGE = {o: struct.Struct(o + "4f") for o in "<>"}  # field of view, min, max, range
 
 
+NANOSEC_PER_SEC = 1_000_000_000
+"""``builtin_interfaces/Time.nanosec`` is in [0, this)."""
+
+
+def stamp_seconds(sec: int, nanosec: int) -> float | None:
+    """A ``builtin_interfaces/Time`` in s since the UNIX epoch, or None for a malformed one
+    (``nanosec`` outside [0, 10^9)): the one conversion of every stamp biosteer reads."""
+    if not 0 <= nanosec < NANOSEC_PER_SEC:
+        return None
+    return sec + 1e-9 * nanosec
+
+
+def checked_seconds(sec: int, nanosec: int) -> float:
+    """``stamp_seconds`` for a stamp that must be well formed: raises ValueError otherwise."""
+    seconds = stamp_seconds(sec, nanosec)
+    if seconds is None:
+        raise ValueError(f"stamp.nanosec = {nanosec}: must be in [0, 10^9)")
+    return seconds
+
+
 class Rotation(NamedTuple):
     """A quaternion's components (``x, y, z, w``, as ``geometry_msgs/Quaternion``)."""
 

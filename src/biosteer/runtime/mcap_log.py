@@ -36,6 +36,7 @@ import xarray as xr
 
 from biosteer.laws.base import DiagnosticSpec
 from biosteer.robots.protocol import Command, PoseBatch
+from biosteer.runtime.cdr import checked_seconds
 from biosteer.runtime.qos import DEFAULT, SENSOR_DATA, TopicQos, offered_qos_profiles
 from biosteer.runtime.tick_schema import (
     FIXED_SIZES,
@@ -280,7 +281,7 @@ class Stamp(NamedTuple):
 
     def to_seconds(self) -> float:
         """The time in s (UNIX)."""
-        return self.sec + 1e-9 * self.nanosec
+        return checked_seconds(self.sec, self.nanosec)
 
 
 class TickLog(NamedTuple):

@@ -24,6 +24,8 @@ from typing import Any
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl.types import float32, float64, int32, uint8, uint32
 
+from biosteer.runtime.cdr import checked_seconds
+
 
 def ros_type_name(ros_type: str) -> str:
     """DDS type name of a ROS 2 message: ``"geometry_msgs/msg/Twist"`` ->
@@ -62,7 +64,7 @@ class Time(IdlStruct, typename="builtin_interfaces::msg::dds_::Time_"):
         return cls(int(sec), int(nanosec))
 
     def to_seconds(self) -> float:
-        return self.sec + 1e-9 * self.nanosec
+        return checked_seconds(self.sec, self.nanosec)
 
 
 @dataclass

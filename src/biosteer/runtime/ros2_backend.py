@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from biosteer.robots.pose_audit import PoseAudit
 from biosteer.robots.protocol import AuditedSource, Command, PoseBatch
 from biosteer.robots.safety import SafetyLimits, TeleportGate, quaternion_problem
-from biosteer.runtime.cdr import PoseFields, boolean, pose_stamped
+from biosteer.runtime.cdr import PoseFields, boolean, pose_stamped, stamp_seconds
 from biosteer.runtime.dds import (
     DdsConfig,
     best_effort_qos,
@@ -166,14 +166,14 @@ class DdsPoseSource:
 
     def _offer(self, i: int, f: PoseFields, info: Any, arrived: float) -> None:
         content = (f.x, f.y, f.z, f.qw, f.qx, f.qy, f.qz)
-        sec, nanosec = f.sec, f.nanosec
-        raw = sec + 1e-9 * nanosec
+        parsed = stamp_seconds(f.sec, f.nanosec)
         if self._arrival:
             stamp = raw = arrived
         else:
-            if not 0 <= nanosec < 1_000_000_000:
+            if parsed is None:
                 self.audit.reject("bad_stamp", i)
                 return
+            raw = parsed
             stamp = self.clock.to_mono(raw)
             ahead = stamp - arrived
             if ahead > self._limits.max_stamp_skew:

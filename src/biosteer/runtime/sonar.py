@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from biosteer.robots.pose_audit import PoseAudit
-from biosteer.runtime.cdr import range_reading
+from biosteer.runtime.cdr import range_reading, stamp_seconds
 from biosteer.runtime.dds import DdsConfig, best_effort_qos, reader, take_serialized
 from biosteer.runtime.writer_lock import LOCK_AGE, WriterLock
 
@@ -64,7 +64,8 @@ class SonarRings:
         for i, rd in enumerate(self._readers):
             for data, info in take_serialized(rd, self._depth):
                 sample = range_reading(data) if info.valid_data else None
-                if sample is None or not 0 <= sample.nanosec < 1_000_000_000:
+                sent = None if sample is None else stamp_seconds(sample.sec, sample.nanosec)
+                if sample is None or sent is None:
                     continue  # no Range in the bytes, or a malformed stamp
                 k = sonar_index(sample.frame_id)
                 if k is None or not 0 <= k < n_sonar:
@@ -72,7 +73,7 @@ class SonarRings:
                 value = reading_value(sample.range)
                 if value is None:  # no reading: nor does its writer become the source
                     continue
-                stamp = min(now, self.clock.to_mono(sample.sec + 1e-9 * sample.nanosec))
+                stamp = min(now, self.clock.to_mono(sent))
                 if self._lock.problem(i, info, fresh=now - stamp <= LOCK_AGE) is not None:
                     self.foreign[i] += 1
                     continue
