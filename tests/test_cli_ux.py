@@ -279,3 +279,25 @@ def test_run_refuses_a_store_path_that_would_replace_other_files(tmp_path: Path)
     assert (folder / "draft.tex").read_text() == "precious"
     assert (tmp_path / "old.zarr").read_text() == "a file"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old.zarr", "papers.zarr"]
+
+
+def test_one_progress_bar_counts_runs_or_shows_a_percentage(monkeypatch: pytest.MonkeyPatch
+                                                            ) -> None:
+    """``sweep`` and the study commands count runs ("3/8 runs done, 5 left"), ``run`` shows
+    its steps as a percentage: both from ``common.progress_bar``."""
+    import io
+    import re
+
+    from rich.console import Console
+
+    from biosteer.cli import common
+
+    for unit, total, done, shown in (("runs", 8, 3, "3/8 runs done, 5 left"),
+                                     ("", 1000, 500, "50%")):
+        buf = io.StringIO()
+        monkeypatch.setattr(common, "console", Console(file=buf, force_terminal=True, width=120))
+        with common.progress_bar("label", total, unit=unit) as update:
+            update(done, total)
+        text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", buf.getvalue())
+        assert shown in text, text
+        assert ("%" in text) != bool(unit), text

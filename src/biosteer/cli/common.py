@@ -14,7 +14,14 @@ import click
 import xarray as xr
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
 
 from biosteer.config.errors import ConfigError
@@ -58,12 +65,16 @@ def reads_in_this_thread() -> Iterator[None]:
 
 
 @contextmanager
-def progress_bar(description: str, total: int) -> Iterator[Callable[[int, int], None]]:
-    """A rich progress bar on stderr; yields ``update(done, total)``."""
-    columns = (TextColumn("{task.description}"), BarColumn(),
-               TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(), TimeRemainingColumn())
+def progress_bar(description: str, total: int, unit: str = ""
+                 ) -> Iterator[Callable[[int, int], None]]:
+    """A rich progress bar on stderr; yields ``update(done, total)``. With a ``unit``
+    ("runs") it counts them, "3/8 runs done, 5 left", instead of a percentage."""
+    count = (MofNCompleteColumn(), TextColumn(f"{unit} done, {{task.fields[left]}} left")) \
+        if unit else (TextColumn("{task.percentage:>3.0f}%"),)
+    columns = (TextColumn("{task.description}"), BarColumn(), *count, TimeElapsedColumn(),
+               TimeRemainingColumn())
     with Progress(*columns, console=console) as bar:
-        task = bar.add_task(description, total=total)
+        task = bar.add_task(description, total=total, left=total)
         every = max(total // 200, 1)
         last = [0]
 
@@ -71,7 +82,7 @@ def progress_bar(description: str, total: int) -> Iterator[Callable[[int, int], 
             # redraw about 200 times per run, whatever steps the caller's count takes
             if done - last[0] >= every or done >= _total:
                 last[0] = done
-                bar.update(task, completed=done)
+                bar.update(task, completed=done, left=_total - done)
 
         yield update
 

@@ -106,7 +106,7 @@ def study_runs(label: str, total: int, out: Path | None, tag: str = "") -> Itera
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
     if console.is_terminal:
-        with progress_bar(label, total) as update:
+        with progress_bar(label, total, unit="runs") as update:
             yield StudyRuns(label, total, folder, tag, update)
     else:
         yield StudyRuns(label, total, folder, tag)

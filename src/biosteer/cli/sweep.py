@@ -3,39 +3,13 @@
 from __future__ import annotations
 
 import sys
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import click
 
-from biosteer.cli.common import check_toml_file, console, require, user_errors
+from biosteer.cli.common import check_toml_file, console, progress_bar, require, user_errors
 
 INTERRUPTED = 130
-
-
-@contextmanager
-def runs_bar(description: str, total: int) -> Iterator[Callable[[int, int], None]]:
-    """A rich progress bar of runs done and left (stderr); yields ``update(done, total)``."""
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("runs done, {task.fields[left]} left"), TimeElapsedColumn(),
-               TimeRemainingColumn())
-    with Progress(*columns, console=console) as bar:
-        task = bar.add_task(description, total=total, left=total)
-
-        def update(done: int, _total: int) -> None:
-            bar.update(task, completed=done, left=_total - done)
-
-        yield update
 
 
 @click.command("sweep")
@@ -81,7 +55,7 @@ def sweep_cmd(sweep_file: Path, scheduler: str | None, workers: int, out: Path |
     where = scheduler or ("this process" if workers == 0 else f"{workers} local workers")
     console.print(f"{sweep.name}: {sweep.n_runs} runs over "
                   f"{', '.join(p.key for p in sweep.parameters)} on {where} -> {folder}")
-    with user_errors(), runs_bar(sweep.name, sweep.n_runs) as update:
+    with user_errors(), progress_bar(sweep.name, sweep.n_runs, unit="runs") as update:
         report = run_sweep(sweep, folder, scheduler=scheduler, workers=workers,
                            dashboard=dashboard, progress=update,
                            on_dashboard=lambda url: click.echo(f"dashboard: {url}", err=True))
