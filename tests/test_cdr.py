@@ -196,5 +196,5 @@ def test_every_stamp_is_read_by_one_conversion() -> None:
             cdr.checked_seconds(5, nanosec)
     t = Time.from_seconds(1_700_000_000.25)
     assert t.to_seconds() == cdr.stamp_seconds(t.sec, t.nanosec) == 1_700_000_000.25
-    with pytest.raises(ValueError, match="stamp.nanosec"):
+    with pytest.raises(ValueError, match=r"stamp\.nanosec"):
         Time(1, 1_000_000_000).to_seconds()

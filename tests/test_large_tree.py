@@ -125,3 +125,40 @@ def test_the_choice_follows_the_measured_times() -> None:
     assert not SearchChoice("grid").tree_next(sparse=True)
     with pytest.raises(ValueError, match="list_search: must be one of auto, grid, tree, got 'kd'"):
         LargeTVA(mixed_flock(20, 2, seed=0), TVAParams(k=3), 0.04, list_search="kd")
+
+
+def test_the_grids_sample_spreads_its_batches_and_stops_at_its_cap(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """``grid_row_ns`` times up to ``SAMPLE_ROWS`` rows in batches each spread over the whole
+    flock, and stops after the batch that passes ``SAMPLE_CAP`` (a grid that does not suit the
+    flock cost ~0.9 s a sample in 3D)."""
+    from biosteer.simulate import large_list_kernels as ll
+    from biosteer.simulate import large_tree as lt
+
+    rng = np.random.default_rng(3)
+    uniform = AgentState(rng.uniform(0, 60, (4000, 2)), random_frames(4000, 2, rng),
+                         np.full(4000, 0.06))
+    engine = LargeTVA(uniform, TVAParams(k=5), 0.04, list_search="grid")
+    engine.step()
+    grid, n = engine._grid, engine.n
+    assert grid is not None
+    real, batches = ll.spill_lists, []
+
+    def counted(rows: np.ndarray, *args: object) -> None:
+        if rows.size:  # the untimed call that loads the kernel has none
+            batches.append(rows.copy())
+        real(rows, *args)
+
+    monkeypatch.setattr(ll, "spill_lists", counted)
+    # a cap no batch reaches (uniform rows take ~1.5 us: 20 ms only on a descheduled thread),
+    # and one every batch passes
+    for cap, expected in ((60.0, lt.SAMPLE_ROWS // lt.SAMPLE_BATCH), (0.0, 1)):
+        batches.clear()
+        monkeypatch.setattr(lt, "SAMPLE_CAP", cap)
+        ns = lt.grid_row_ns(grid, engine.position, engine.ids, 12)
+        assert np.isfinite(ns) and ns > 0
+        assert len(batches) == expected
+        for rows in batches:  # each batch spans the flock's slots
+            assert rows.size == lt.SAMPLE_BATCH and rows.min() < n / 8 and rows.max() > n * 7 / 8
+        if cap:  # every row once
+            assert np.unique(np.concatenate(batches)).size == lt.SAMPLE_ROWS

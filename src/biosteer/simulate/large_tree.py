@@ -42,8 +42,14 @@ TREE_PRIOR_NS = 4000.0
 GRID_RETRY = 8
 #: agents whose lists (m slots each) are held at a time before they are stored
 TREE_BLOCK = 1 << 16
-#: rows ``grid_row_ns`` times the grid's search on
+#: rows ``grid_row_ns`` times the grid's search on, in batches of ``SAMPLE_BATCH`` rows each
+#: spread over the whole flock
 SAMPLE_ROWS = 256
+SAMPLE_BATCH = 8
+#: s after which ``grid_row_ns`` stops at the end of a batch: a grid that does not suit the flock
+#: took 2.7-3.5 ms a row (10^6 mixed agents in 3D), 0.9 s for 256 rows, at each sample; rows on
+#: a grid that suits it take 0.3-10 us, so such a grid's sample never stops early
+SAMPLE_CAP = 0.02
 
 
 class SearchChoice:
@@ -85,16 +91,32 @@ class SearchChoice:
 
 def grid_row_ns(grid: Any, position: NDArray[np.float64], ids: Any, m: int) -> float:
     """Wall ns per row of a cold search of the ``m`` nearest on ``grid`` (the engine's, after
-    the re-sort), timed on ``SAMPLE_ROWS`` slots spread over the flock."""
+    the re-sort), timed on up to ``SAMPLE_ROWS`` slots spread over the flock: batch b holds
+    every ``SAMPLE_ROWS / SAMPLE_BATCH``-th of them from the b-th, and the sample stops after
+    the batch that passes ``SAMPLE_CAP``. The kernel's first call in a process, which loads it,
+    is not timed: it read 5.2 ms a row on a grid whose rows take 1.6 us (4,000 agents), which
+    sent the first rebuilds of any sparse grid to the tree."""
     from biosteer.simulate import large_list_kernels as ll
 
-    rows = np.linspace(0, position.shape[0] - 1, SAMPLE_ROWS).astype(ids.dtype)
-    out = np.empty((rows.size, m), dtype=ids.dtype)
+    spread = np.linspace(0, position.shape[0] - 1, SAMPLE_ROWS).astype(ids.dtype)
+    stride = SAMPLE_ROWS // SAMPLE_BATCH
+    out = np.empty((SAMPLE_BATCH, m), dtype=ids.dtype)
     spec = grid.spec
-    started = time.perf_counter()
-    ll.spill_lists(rows, position, ids, grid.cell_start, grid.cell_items, grid.cell_key,
-                   grid.table, spec.origin, spec.dims, spec.inv_h, spec.margin, out)
-    return (time.perf_counter() - started) / rows.size * 1e9
+    done, spent = 0, 0.0
+    for b in range(-1, stride):
+        # b = -1, no rows: the kernel's first call in a process loads it (~40 ms), untimed
+        rows = np.ascontiguousarray(spread[b::stride] if b >= 0 else spread[:0])
+        started = time.perf_counter()
+        ll.spill_lists(rows, position, ids, grid.cell_start, grid.cell_items, grid.cell_key,
+                       grid.table, spec.origin, spec.dims, spec.inv_h, spec.margin,
+                       out[:rows.size])
+        if b < 0:
+            continue
+        spent += time.perf_counter() - started
+        done += rows.size
+        if spent > SAMPLE_CAP:
+            break
+    return spent / done * 1e9
 
 
 class TreeSearch:
