@@ -139,7 +139,9 @@ from biosteer.runtime import dds
 from biosteer.runtime.messages import ULTRASOUND, Header, Range, Time
 cfg = dds.DdsConfig.loopback(int(sys.argv[1]))
 topic, name, value, rate = sys.argv[2], sys.argv[3], float(sys.argv[4]), float(sys.argv[5])
-bad = len(sys.argv) > 6 and sys.argv[6] == "bad-stamp"  # nanosec >= 10^9
+fault = sys.argv[6] if len(sys.argv) > 6 else ""
+bad = fault == "bad-stamp"  # nanosec >= 10^9
+sonar = "sonar" if fault == "bad-frame" else "sonar_"  # "p1/sonar3" names no sonar
 out = dds.writer(cfg, topic, Range, dds.best_effort_qos())
 print("writing", flush=True)
 while True:
@@ -147,7 +149,7 @@ while True:
     if bad:
         stamp = Time(stamp.sec, 2_000_000_000)
     for k in range(8):
-        out.write(Range(Header(stamp, f"{name}/sonar_{k}"), ULTRASOUND, 0.26, 0.1, 5.0, value))
+        out.write(Range(Header(stamp, f"{name}/{sonar}{k}"), ULTRASOUND, 0.26, 0.1, 5.0, value))
     time.sleep(1.0 / rate)
 """
 
@@ -180,21 +182,22 @@ def _start(script: str, domain: int, *args: str) -> subprocess.Popen[str]:
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_a_flood_of_inf_from_a_second_writer_and_a_killed_driver_over_dds(domain: int) -> None:
-    """Over real DDS between processes: writers of malformed stamps (``nanosec >= 10^9``) and
-    of ``nan`` ranges, first on the topic, are never read and do not keep the genuine driver
-    out; while the
-    driver (0.2 m on every sonar) runs, a second participant's 200 rings/s of ``+inf`` never
-    show; once the driver is killed
-    (SIGKILL: no goodbye on the wire) the ring reads ``nan`` (unheard, which holds the
+    """Over real DDS between processes: writers of malformed stamps (``nanosec >= 10^9``), of
+    ``nan`` ranges and of frame ids that name no sonar, first on the topic, are never read, do
+    not keep the genuine driver out and are told once each; while the driver (0.2 m on every
+    sonar) runs, a second participant's 200 rings/s of ``+inf`` never show; once the driver is
+    killed (SIGKILL: no goodbye on the wire) the ring reads ``nan`` (unheard, which holds the
     robot) within ``max_age``, never ``inf`` (clear), until DDS reports the driver gone."""
     reader = _start(READER, domain, "16")
-    genuine = hostile = junk = erroneous = None
+    genuine = hostile = junk = erroneous = unnamed = None
     try:
         assert reader.stdout is not None and reader.stdout.readline().strip() == "reading"
-        # first on the topic, but malformed stamps, or nan (REP 117: an erroneous reading):
+        # first on the topic, but malformed stamps, nan (REP 117: an erroneous reading) or
+        # frame ids that name no sonar:
         # never read, never the source
         junk = _start(WRITER, domain, "/p1/sonar", "p1", "0.7", "20", "bad-stamp")
         erroneous = _start(WRITER, domain, "/p1/sonar", "p1", "nan", "20")
+        unnamed = _start(WRITER, domain, "/p1/sonar", "p1", "0.6", "20", "bad-frame")
         time.sleep(1.5)
         genuine = _start(WRITER, domain, "/p1/sonar", "p1", "0.2", "20")
         time.sleep(3.0)
@@ -204,7 +207,7 @@ def test_a_flood_of_inf_from_a_second_writer_and_a_killed_driver_over_dds(domain
         genuine.kill()
         out, _ = reader.communicate(timeout=60)
     finally:
-        for proc in (junk, erroneous, genuine, hostile, reader):
+        for proc in (junk, erroneous, unnamed, genuine, hostile, reader):
             if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.wait(10)
@@ -231,3 +234,8 @@ def test_a_flood_of_inf_from_a_second_writer_and_a_killed_driver_over_dds(domain
     assert after.sum() > 20 and unheard[after].all(), "a dead driver reads nan, not inf"
     assert polls[-1][3] > 1000, "the flood was received and rejected"
     assert any("p1: sonar samples from a second writer" in n for n in notices), notices
+    # the first writers' faults, told once each
+    for told in ("p1: sonar readings whose stamp is malformed (nanosec >= 10^9) are dropped",
+                 "p1: sonar readings whose frame_id names no sonar 0..7 are dropped (got "
+                 "'p1/sonar", "p1: sonar readings of nan (REP 117: erroneous) are no reading"):
+        assert sum(n.startswith(told) for n in notices) == 1, (told, notices)

@@ -48,7 +48,9 @@ class SonarRings:
         self._depth = depth
         self._readers = [reader(config, t, Range, best_effort_qos(depth)) for t in topics]
         self.audit = PoseAudit(tuple(names))
-        """The operator's notices about the sonar topics (nothing is counted here)."""
+        """The operator's notices about the sonar topics, one per robot and kind: a second
+        writer, malformed stamps, frame ids that name no sonar, erroneous ranges (nothing is
+        counted here)."""
         self._lock = WriterLock(names, self._readers, self.audit, "sonar")
         self.foreign = np.zeros(len(topics), dtype=np.int64)
         """(n,) int, readings dropped because a second writer sent them."""
@@ -62,16 +64,27 @@ class SonarRings:
         n_sonar = self._ranges.shape[1]
         now = self.clock.now()
         for i, rd in enumerate(self._readers):
+            name = self._lock.names[i]
             for data, info in take_serialized(rd, self._depth):
                 sample = range_reading(data) if info.valid_data else None
-                sent = None if sample is None else stamp_seconds(sample.sec, sample.nanosec)
-                if sample is None or sent is None:
-                    continue  # no Range in the bytes, or a malformed stamp
+                if sample is None:
+                    continue  # no Range in the bytes
+                sent = stamp_seconds(sample.sec, sample.nanosec)
+                if sent is None:
+                    self.audit.notice(f"stamp:{i}", f"{name}: sonar readings whose stamp is "
+                                      "malformed (nanosec >= 10^9) are dropped")
+                    continue
                 k = sonar_index(sample.frame_id)
                 if k is None or not 0 <= k < n_sonar:
+                    self.audit.notice(f"frame:{i}", f"{name}: sonar readings whose frame_id "
+                                      f"names no sonar 0..{n_sonar - 1} are dropped (got "
+                                      f"{sample.frame_id[:40]!r}; the index is read from the frame "
+                                      f"id's last '_<k>', e.g. '{name}/sonar_3')")
                     continue
                 value = reading_value(sample.range)
                 if value is None:  # no reading: nor does its writer become the source
+                    self.audit.notice(f"erroneous:{i}", f"{name}: sonar readings of "
+                                      f"{sample.range!r} (REP 117: erroneous) are no reading")
                     continue
                 stamp = min(now, self.clock.to_mono(sent))
                 if self._lock.problem(i, info, fresh=now - stamp <= LOCK_AGE) is not None:
