@@ -234,48 +234,60 @@ def run_huge(n: int, steps: int, decimate: int) -> dict:
             "load": os.getloadavg()[0]}
 
 
-def run_steps(n: int, d: int, k: int, layout: str, steps: int) -> dict:
-    """The engine's steps alone (the first, cold one apart) on ``layout`` and then on a
-    uniform flock of the same n, in one process (the ratio is within the run), for flocks
-    whose other figures would take too long to measure (mixed densities); which search
-    built the lists too."""
+def run_steps(n: int, d: int, k: int, layout: str, steps: int, block: int = 5) -> dict:
+    """The engine's steps alone (the first, cold one apart) on ``layout`` and on a uniform
+    flock of the same n, in one process, stepped in turn in blocks of ``block`` steps, so that
+    both see the same load: the ratio of clustered to uniform flocks, run in separate
+    processes, read 1.81 and 1.34 in two runs of the same code (2D, 10^6). Which search built
+    the lists too. A uniform ``layout`` is stepped alone."""
     from biosteer.laws.tva import TVAParams
     from biosteer.simulate.large import LargeTVA, prepare_kernels
 
     prepare_kernels(d)
-    out: dict = {"n": n, "d": d, "k": k, "layout": layout, "steps": steps}
-    for name in (layout, "uniform"):
+    out: dict = {"n": n, "d": d, "k": k, "layout": layout, "steps": steps, "block": block}
+    names = [layout] if layout == "uniform" else [layout, "uniform"]
+    engines, on_tree = [], []
+    for name in names:
         engine = LargeTVA(make_flock(n, d, name), TVAParams(k=k, mu=1.0), 0.04)
         t0 = time.perf_counter()
         engine.step()
-        t_first = time.perf_counter() - t0
-        engine.rebuilds = 0
-        search = engine._search
-        on_tree = search.tree_runs
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            engine.step()
-        t_engine = (time.perf_counter() - t0) / steps
         key = "" if name == layout else "uniform_"
-        out.update({f"{key}engine_ns": t_engine / n * 1e9,
-                    f"{key}first_step_ns": t_first / n * 1e9,
+        out[f"{key}first_step_ns"] = (time.perf_counter() - t0) / n * 1e9
+        engine.rebuilds = 0
+        engines.append(engine)
+        on_tree.append(engine._search.tree_runs)
+    spent: list[list[float]] = [[] for _ in names]
+    for _ in range(max(steps // block, 1)):
+        for engine, times in zip(engines, spent, strict=True):
+            t0 = time.perf_counter()
+            for _ in range(block):
+                engine.step()
+            times.append(time.perf_counter() - t0)
+    done = max(steps // block, 1) * block
+    for name, engine, times, tree0 in zip(names, engines, spent, on_tree, strict=True):
+        key = "" if name == layout else "uniform_"
+        search = engine._search
+        out.update({f"{key}engine_ns": sum(times) / done / n * 1e9,
                     f"{key}rebuilds": engine.rebuilds,
-                    f"{key}tree_rebuilds": search.tree_runs - on_tree,
+                    f"{key}tree_rebuilds": search.tree_runs - tree0,
                     f"{key}grid_rebuild_ns": search.grid_ns,
                     f"{key}tree_rebuild_ns": search.tree_ns})
-        del engine
+    if len(names) == 2:  # each block over the uniform one just after it
+        out["block_ratio_median"] = float(np.median(np.array(spent[0]) / np.array(spent[1])))
+    out["steps"] = done
     out["load"] = os.getloadavg()[0]
     return out
 
 
 def run_subprocess_case(n: int, d: int, k: int, layout: str, threads: int | None = None,
-                        steps_only: bool = False) -> dict | None:
+                        steps_only: int = 0) -> dict | None:
+    """``--case`` in a process of its own; ``steps_only``: that many steps of ``run_steps``."""
     env = dict(os.environ)
     if threads is not None:
         env["NUMBA_NUM_THREADS"] = str(threads)
+    only = ["--steps-only", "--steps", str(steps_only)] if steps_only else []
     out = subprocess.run([sys.executable, __file__, "--layout", layout, "--case", str(n), str(d),
-                          str(k)] + (["--steps-only"] if steps_only else []),
-                         capture_output=True, text=True, check=False, env=env)
+                          str(k), *only], capture_output=True, text=True, check=False, env=env)
     if out.returncode != 0:
         print(f"{n:>9} {d:>2} {k:>2} {layout} failed: {out.stderr.strip()[-300:]}", flush=True)
         return None
@@ -325,19 +337,24 @@ def run_all() -> None:
                       f"noise {r['noise_rebuilds'][0]} / {r['noise_rebuilds'][1]}), rebuilds "
                       f"{r['rebuilds']}; over {r['long_steps']} steps {r['long_ns']:.1f} ns "
                       f"({r['long_rebuilds']} rebuilds), load {r['load']:.2f}", flush=True)
-    # clusters of very different densities (widths over two decades): the steps only, against
-    # a uniform flock of the same n in the same process
-    for d in (2, 3):
-        n = 1_000_000
-        r = run_subprocess_case(n, d, 7, "mixed", steps_only=True)
-        if r is not None:
-            cases["mixed", d] = r
-            print(f"   mixed d={d}, n={n:.0e}: {r['engine_ns']:.1f} ns per agent-step over "
-                  f"{r['steps']} steps (uniform {r['uniform_engine_ns']:.1f}), first step "
-                  f"{r['first_step_ns']:.0f} ns, {r['rebuilds']} rebuilds "
-                  f"({r['tree_rebuilds']} on the KD-tree; grid {r['grid_rebuild_ns']:.0f} ns "
-                  f"per agent, tree {r['tree_rebuild_ns']:.0f}), load {r['load']:.2f}",
-                  flush=True)
+    # the clustered flocks, and clusters of very different densities (widths over two
+    # decades): the steps only, each paired with a uniform flock of the same n in the same
+    # process (blocks of 5 steps in turn), over LONG_STEPS steps so that the uniform flock's
+    # rebuilds (its first after ~50-65 steps) are in its figure
+    for layout in ("clusters", "mixed"):
+        for d in (2, 3):
+            n = 1_000_000
+            r = run_subprocess_case(n, d, 7, layout, steps_only=LONG_STEPS)
+            if r is not None:
+                cases[f"paired {layout}", d] = r
+                print(f"{layout:>8} d={d}, paired: {r['engine_ns']:.1f} ns per agent-step over "
+                      f"{r['steps']} steps, uniform {r['uniform_engine_ns']:.1f} in turn with "
+                      f"it: {r['engine_ns'] / r['uniform_engine_ns']:.2f}x (blocks' median "
+                      f"{r['block_ratio_median']:.2f}x), first step {r['first_step_ns']:.0f} "
+                      f"ns, rebuilds {r['rebuilds']} / {r['uniform_rebuilds']} "
+                      f"({r['tree_rebuilds']} on the KD-tree; grid {r['grid_rebuild_ns']:.0f} "
+                      f"ns per agent, tree {r['tree_rebuild_ns']:.0f}), load {r['load']:.2f}",
+                      flush=True)
     # how the step scales with threads: the same cases on one thread
     for d in (2, 3):
         one = run_subprocess_case(1_000_000, d, 7, "uniform", threads=1)
@@ -385,9 +402,11 @@ def run_all() -> None:
             ".2f", 1.3)
         add(f"{d}D   (over {LONG_STEPS} steps)", c["long_ns"] / u["long_ns"] if u and c else None,
             ".2f", 1.3)
-        x = cases.get(("mixed", d))
-        add(f"{d}D mixed densities / uniform", x["engine_ns"] / x["uniform_engine_ns"]
-            if x else None, ".1f", 1.3)
+        for layout, name in (("clusters", "  (paired, same process)"),
+                             ("mixed", "mixed densities / uniform")):
+            x = cases.get((f"paired {layout}", d))
+            add(f"{d}D {name}", x["engine_ns"] / x["uniform_engine_ns"] if x else None, ".2f",
+                1.3)
         add(f"{d}D noise overhead %", 100 * u["noise_overhead"] if u else None, ".1f", 15)
         add(f"{d}D   (paired blocks' median)",
             100 * u["noise_overhead_paired"] if u else None, ".1f", 15)
@@ -410,7 +429,10 @@ def main() -> None:
     parser.add_argument("--case", nargs=3, type=int, metavar=("N", "D", "K"),
                         help="run one case in this process and print it as JSON")
     parser.add_argument("--steps-only", action="store_true",
-                        help="with --case: the engine's steps only (see run_steps)")
+                        help="with --case: the engine's steps only, a clustered or mixed flock "
+                             "paired with a uniform one (see run_steps)")
+    parser.add_argument("--steps", type=int, default=50, metavar="S",
+                        help="with --steps-only: steps of each flock (default 50)")
     parser.add_argument("--huge", type=float, metavar="N",
                         help="the streaming case: N agents (e.g. 1e8), 2D, K = 7, 10 steps")
     parser.add_argument("--sizes", type=float, nargs="+", metavar="N",
@@ -428,7 +450,7 @@ def main() -> None:
         print(json.dumps(run_huge(int(args.huge), 10, 1000)))
         return
     if args.case and args.steps_only:
-        print(json.dumps(run_steps(*args.case, args.layout, 50)))
+        print(json.dumps(run_steps(*args.case, args.layout, args.steps)))
         return
     if args.case:
         n, d, k = args.case
