@@ -47,8 +47,9 @@ TREE_BLOCK = 1 << 16
 SAMPLE_ROWS = 256
 SAMPLE_BATCH = 8
 #: s after which ``grid_row_ns`` stops at the end of a batch: a grid that does not suit the flock
-#: took 2.7-3.5 ms a row (10^6 mixed agents in 3D), 0.9 s for 256 rows, at each sample; rows on
-#: a grid that suits it take 0.3-10 us, so such a grid's sample never stops early
+#: took 1.7-3.5 ms a row (10^6 mixed agents in 3D), 0.44-0.9 s for 256 rows, at each sample;
+#: rows on a grid that suits it take 0.3-10 us (256 in 3 ms at most), so its sample never stops
+#: early
 SAMPLE_CAP = 0.02
 
 
