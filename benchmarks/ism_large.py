@@ -23,11 +23,12 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from typing import Any
 
 import numpy as np
 
 
-def make_flock(n: int, seed: int = 0):  # type: ignore[no-untyped-def]
+def make_flock(n: int, seed: int = 0):
     from biosteer.geometry import AgentState, random_frames
 
     rng = np.random.default_rng(seed)
@@ -43,7 +44,7 @@ def run_size(n: int, k: int, steps: int) -> None:
 
     dt = 0.04
     initial = make_flock(n)
-    engines = {
+    engines: dict[str, Any] = {
         "tva": LargeTVA(initial, TVAParams(k=k), dt),
         "tva keep": LargeTVA(initial, TVAParams(k=k), dt),
         "ism": LargeISM(initial, ISMParams(k=k, coupling=1.0, friction=0.5), dt),
@@ -80,7 +81,7 @@ def run_size(n: int, k: int, steps: int) -> None:
               f"ns  ({w / base:4.2f}x tva)  rebuilds {_rebuilds(engine) - rebuilds0[name]}")
 
 
-def _rebuilds(engine) -> int:  # type: ignore[no-untyped-def]
+def _rebuilds(engine) -> int:
     inner = getattr(engine, "tva", engine)
     return int(inner.rebuilds)
 

@@ -44,7 +44,7 @@ def start(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return grid[:n], rng.uniform(-np.pi, np.pi, n)
 
 
-def best(run: Callable[[], None], repeat: int) -> float:
+def best(run: Callable[[], object], repeat: int) -> float:
     """Shortest wall time (s) of ``repeat`` calls."""
     times = []
     for _ in range(repeat):

@@ -54,7 +54,7 @@ import numpy as np
 LONG_STEPS = 200
 
 
-def make_flock(n: int, d: int, layout: str, seed: int = 0):  # type: ignore[no-untyped-def]
+def make_flock(n: int, d: int, layout: str, seed: int = 0):
     from biosteer.geometry import AgentState, random_frames
 
     rng = np.random.default_rng(seed)
@@ -70,7 +70,7 @@ def make_flock(n: int, d: int, layout: str, seed: int = 0):  # type: ignore[no-u
     return AgentState(position, random_frames(n, d, rng), np.full(n, 0.06))
 
 
-def reference_step(state, params, dt):  # type: ignore[no-untyped-def]
+def reference_step(state, params, dt):
     """One TVA step with numpy and scipy's cKDTree (no diagnostics)."""
     from biosteer.geometry import AgentState, exact_step
     from biosteer.laws.tva import neighbourhood_direction, tva_curvature
@@ -319,7 +319,8 @@ def run_all() -> None:
     """Every figure of issue 14 beside its target, in one run."""
     import numba
 
-    print(f"threads={numba.config.NUMBA_NUM_THREADS}, cpus={os.cpu_count()}, "
+    threads = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]
+    print(f"threads={threads}, cpus={os.cpu_count()}, "
           f"load at start {os.getloadavg()[0]:.2f}", flush=True)
     cases: dict[tuple[str, int], dict] = {}
     for layout in ("uniform", "clusters"):
@@ -450,7 +451,8 @@ def main() -> None:
         print(json.dumps(run_huge(int(args.huge), 10, 1000)))
         return
     if args.case and args.steps_only:
-        print(json.dumps(run_steps(*args.case, args.layout, args.steps)))
+        n, d, k = args.case
+        print(json.dumps(run_steps(n, d, k, args.layout, args.steps)))
         return
     if args.case:
         n, d, k = args.case
@@ -464,7 +466,8 @@ def main() -> None:
         sizes = [int(n) for n in args.sizes]
     import numba
 
-    print(f"layout={args.layout}, threads={numba.config.NUMBA_NUM_THREADS}, "
+    threads = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]
+    print(f"layout={args.layout}, threads={threads}, "
           f"cpus={os.cpu_count()}")
     head = (f"{'n':>9} {'d':>2} {'K':>2} {'engine ns':>10} {'cpu ns':>7} {'1st step':>9} "
             f"{'cKDTree ns':>11} {'ratio':>6} {'peak B/agent':>13} {'rebuilds':>8} "

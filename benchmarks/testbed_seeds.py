@@ -43,15 +43,15 @@ def main() -> None:
                          ds.attrs["contacts_robot"], ds.attrs["contacts_predator"]))
         wall = time.perf_counter() - start
         hits = [ok(g, c, th) for _, g, c, th, *_ in rows]
-        groups = np.array([r[1] for r in rows])
-        clusters = np.array([r[2] for r in rows])
+        n_groups = np.array([r[1] for r in rows])
+        n_clusters = np.array([r[2] for r in rows])
         print(f"\n{name} on {args.backend}: {args.seeds} seeds in {wall:.1f} s")
         print(f"  ends as the paper says ({label}): {np.mean(hits):.2f}")
         for k in range(1, 5):
-            print(f"  {k} group(s): {np.mean(groups == k):.2f}   "
-                  f"{k} spatial cluster(s): {np.mean(clusters == k):.2f}")
-        print(f"  >= 2 groups: {np.mean(groups >= 2):.2f}   "
-              f">= 2 spatial clusters: {np.mean(clusters >= 2):.2f}   "
+            print(f"  {k} group(s): {np.mean(n_groups == k):.2f}   "
+                  f"{k} spatial cluster(s): {np.mean(n_clusters == k):.2f}")
+        print(f"  >= 2 groups: {np.mean(n_groups >= 2):.2f}   "
+              f">= 2 spatial clusters: {np.mean(n_clusters >= 2):.2f}   "
               f"final Theta < {THETA_ZERO}: {np.mean([r[3] < THETA_ZERO for r in rows]):.2f}")
         print("  seed groups clusters Theta_end attack_s contacts(robot,predator)")
         for seed, g, c, th, attack, cr, cp in rows:
