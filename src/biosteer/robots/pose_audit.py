@@ -41,9 +41,17 @@ class PoseAudit:
 
     def notice(self, key: str, line: str) -> None:
         """Add ``line`` to ``notices`` unless a notice with ``key`` was already given."""
-        if key not in self._told:
-            self._told.add(key)
+        if self.first(key):
             self.notices.append(line)
+
+    def first(self, key: str) -> bool:
+        """True the first time ``key`` is asked for, and marks it told: for a notice whose line
+        costs more to build than the sample that prompts it (per sample of a flood: a sonar
+        notice's line took a third of the sample's decoding), ``notices.append`` after it."""
+        if key in self._told:
+            return False
+        self._told.add(key)
+        return True
 
     def total(self) -> NDArray[np.int64]:
         """(n,) int, rejections of every cause."""

@@ -178,10 +178,11 @@ class DdsPoseSource:
             ahead = stamp - arrived
             if ahead > self._limits.max_stamp_skew:
                 self.audit.reject("future_stamp", i)
-                self.audit.notice(f"future:{i}", f"{self.names[i]}: pose stamps {ahead:.3f} s "
-                                  "ahead of this computer's clock are rejected; synchronise "
-                                  "the clocks (chrony/PTP) or set pose_source.stamp = "
-                                  "\"arrival\"")
+                if self.audit.first(f"future:{i}"):  # per sample of a flood of future stamps
+                    self.audit.notices.append(
+                        f"{self.names[i]}: pose stamps {ahead:.3f} s ahead of this computer's "
+                        "clock are rejected; synchronise the clocks (chrony/PTP) or set "
+                        "pose_source.stamp = \"arrival\"")
                 return
             stamp = min(stamp, arrived)
             if raw < self._raw[i]:

@@ -64,27 +64,31 @@ class SonarRings:
         n_sonar = self._ranges.shape[1]
         now = self.clock.now()
         for i, rd in enumerate(self._readers):
-            name = self._lock.names[i]
+            name = self.audit.names[i]
             for data, info in take_serialized(rd, self._depth):
                 sample = range_reading(data) if info.valid_data else None
                 if sample is None:
                     continue  # no Range in the bytes
                 sent = stamp_seconds(sample.sec, sample.nanosec)
                 if sent is None:
-                    self.audit.notice(f"stamp:{i}", f"{name}: sonar readings whose stamp is "
-                                      "malformed (nanosec >= 10^9) are dropped")
+                    if self.audit.first(f"stamp:{i}"):
+                        self.audit.notices.append(f"{name}: sonar readings whose stamp is "
+                                                  "malformed (nanosec >= 10^9) are dropped")
                     continue
                 k = sonar_index(sample.frame_id)
                 if k is None or not 0 <= k < n_sonar:
-                    self.audit.notice(f"frame:{i}", f"{name}: sonar readings whose frame_id "
-                                      f"names no sonar 0..{n_sonar - 1} are dropped (got "
-                                      f"{sample.frame_id[:40]!r}; the index is read from the frame "
-                                      f"id's last '_<k>', e.g. '{name}/sonar_3')")
+                    if self.audit.first(f"frame:{i}"):
+                        self.audit.notices.append(
+                            f"{name}: sonar readings whose frame_id names no sonar "
+                            f"0..{n_sonar - 1} are dropped (got {sample.frame_id[:40]!r}; the "
+                            f"index is read from the frame id's last '_<k>', e.g. "
+                            f"'{name}/sonar_3')")
                     continue
                 value = reading_value(sample.range)
                 if value is None:  # no reading: nor does its writer become the source
-                    self.audit.notice(f"erroneous:{i}", f"{name}: sonar readings of "
-                                      f"{sample.range!r} (REP 117: erroneous) are no reading")
+                    if self.audit.first(f"erroneous:{i}"):
+                        self.audit.notices.append(f"{name}: sonar readings of {sample.range!r} "
+                                                  "(REP 117: erroneous) are no reading")
                     continue
                 stamp = min(now, self.clock.to_mono(sent))
                 if self._lock.problem(i, info, fresh=now - stamp <= LOCK_AGE) is not None:

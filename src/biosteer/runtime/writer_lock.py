@@ -60,7 +60,8 @@ class WriterLock:
             self.audit.notices.append(f"{self.names[i]}: its {self.what} writer has left; "
                                       f"{self.what} samples now come from the next writer")
             return None
-        self.audit.notice(f"foreign:{self.what}:{i}", f"{self.names[i]}: {self.what} samples "
-                          "from a second writer on its topic are rejected (only the first "
-                          "writer's are used)")
+        if self.audit.first(f"foreign:{self.what}:{i}"):  # per sample of the second writer
+            self.audit.notices.append(f"{self.names[i]}: {self.what} samples from a second "
+                                      "writer on its topic are rejected (only the first "
+                                      "writer's are used)")
         return "foreign_writer"
