@@ -103,16 +103,14 @@ def grid_row_ns(grid: Any, position: NDArray[np.float64], ids: Any, m: int) -> f
     stride = SAMPLE_ROWS // SAMPLE_BATCH
     out = np.empty((SAMPLE_BATCH, m), dtype=ids.dtype)
     spec = grid.spec
+    cells = (position, ids, grid.cell_start, grid.cell_items, grid.cell_key, grid.table,
+             spec.origin, spec.dims, spec.inv_h, spec.margin)
+    ll.spill_lists(spread[:0], *cells, out[:0])  # no rows: loads the kernel (~40 ms), untimed
     done, spent = 0, 0.0
-    for b in range(-1, stride):
-        # b = -1, no rows: the kernel's first call in a process loads it (~40 ms), untimed
-        rows = np.ascontiguousarray(spread[b::stride] if b >= 0 else spread[:0])
+    for b in range(stride):
+        rows = np.ascontiguousarray(spread[b::stride])
         started = time.perf_counter()
-        ll.spill_lists(rows, position, ids, grid.cell_start, grid.cell_items, grid.cell_key,
-                       grid.table, spec.origin, spec.dims, spec.inv_h, spec.margin,
-                       out[:rows.size])
-        if b < 0:
-            continue
+        ll.spill_lists(rows, *cells, out[:rows.size])
         spent += time.perf_counter() - started
         done += rows.size
         if spent > SAMPLE_CAP:
