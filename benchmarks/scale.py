@@ -269,6 +269,7 @@ def run_steps(n: int, d: int, k: int, layout: str, steps: int, block: int = 5) -
         search = engine._search
         out.update({f"{key}engine_ns": sum(times) / done / n * 1e9,
                     f"{key}rebuilds": engine.rebuilds,
+                    f"{key}refreshes": engine._refresh.count,
                     f"{key}tree_rebuilds": search.tree_runs - tree0,
                     f"{key}grid_rebuild_ns": search.grid_ns,
                     f"{key}tree_rebuild_ns": search.tree_ns})
@@ -353,7 +354,8 @@ def run_all() -> None:
                       f"it: {r['engine_ns'] / r['uniform_engine_ns']:.2f}x (blocks' median "
                       f"{r['block_ratio_median']:.2f}x), first step {r['first_step_ns']:.0f} "
                       f"ns, rebuilds {r['rebuilds']} / {r['uniform_rebuilds']} "
-                      f"({r['tree_rebuilds']} on the KD-tree; grid {r['grid_rebuild_ns']:.0f} "
+                      f"({r['tree_rebuilds']} on the KD-tree, and {r['refreshes']} refreshes "
+                      f"of the lists that ran out; grid {r['grid_rebuild_ns']:.0f} "
                       f"ns per agent, tree {r['tree_rebuild_ns']:.0f}), load {r['load']:.2f}",
                       flush=True)
     # how the step scales with threads: the same cases on one thread

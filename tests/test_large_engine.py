@@ -508,11 +508,12 @@ from biosteer.geometry import AgentState, random_frames
 from biosteer.laws.tva import TVAParams
 from biosteer.neighbours import groups_kernels, grid_kernels, ball_kernels, extent_kernels
 from biosteer.simulate import large_frame_kernels, large_kernels, large_layout_kernels
-from biosteer.simulate import large_list_kernels, large_noise
+from biosteer.simulate import large_list_kernels, large_noise, large_refresh_kernels
 from biosteer.simulate.large import LargeTVA, prepare_kernels
 
 modules = [groups_kernels, grid_kernels, ball_kernels, extent_kernels, large_frame_kernels,
-           large_kernels, large_layout_kernels, large_list_kernels, large_noise]
+           large_kernels, large_layout_kernels, large_list_kernels, large_noise,
+           large_refresh_kernels]
 def versions():
     return {m.__name__ + "." + name: len(f.signatures) for m in modules
             for name, f in vars(m).items() if hasattr(f, "signatures")}
@@ -528,7 +529,9 @@ for k in (1, 3, 7, 12):
         engine = LargeTVA(flock, TVAParams(k=k), 0.04, noise=0.1, seed=1, list_search=search)
         engine.step()
         engine._rebuild(k)
+        engine._stale = True  # lists ran out: on the tree, refreshed (large_refresh)
         engine.compute_controls(keep=True)
+        assert engine._refresh.count == (search == "tree"), (search, engine._refresh.count)
         engine.snapshot()
         engine.advance()
 after = versions()

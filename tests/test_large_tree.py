@@ -61,6 +61,8 @@ def test_tree_lists_are_the_grids(d: int) -> None:
     params = TVAParams(k=5)
     grid = LargeTVA(initial, params, 0.04, list_search="grid")
     tree = LargeTVA(initial, params, 0.04, list_search="tree")
+    # rebuilt when the grid's engine is, not refreshed (see large_refresh): the same slots
+    tree._refresh.worth = lambda n, stale: False  # type: ignore[method-assign]
     for _ in range(12):
         grid.step()
         tree.step()

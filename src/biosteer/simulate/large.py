@@ -79,13 +79,16 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
     from biosteer.simulate import large_kernels as lk
     from biosteer.simulate import large_layout_kernels as lay
     from biosteer.simulate import large_list_kernels as ll
+    from biosteer.simulate import large_refresh_kernels as rk
     from biosteer.simulate import large_step_kernels as sk
+    from biosteer.simulate.large_refresh import Refresh
 
-    kernels = [lk.tva_controls, lk.build_lists, lk.store_lists, sk.exact_step_inplace,
+    kernels = [lk.tva_controls, lk.build_lists, ll.store_lists, sk.exact_step_inplace,
                lk.scatter_snapshot,
                lay.permute_columns, lay.permute_rows, lay.permute_rows_near, lay.reach_of,
                ll.renumber, ll.spill_lists, ll.seed_limits, lay.centred,
-               fk.to_frames, ek.bounding_box, tk.build, tk.nearest_rows]
+               fk.to_frames, ek.bounding_box, tk.build, tk.nearest_rows, rk.shrink_bounds,
+               rk.store_refreshed]
     kernels += [fk.to_quaternions] if dim == 3 else []
     kernels += [gr.label_groups] if groups else []
     if noise:
@@ -126,10 +129,15 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
         lay.permute_rows(small, order, np.empty(2, dtype=np.bool_))
         lay.permute_near(small, order, 0, 1)
     # lists from the KD-tree (mixed densities, see large_tree): as offsets, then as slots
+    # (and their refresh's kernels, see large_refresh, on both: typed as a refresh's calls)
     tree = LargeTVA(flock, TVAParams(k=3), 0.04, list_size=17, list_search="tree")
     tree.step()
-    tree.store.span, tree.store.share = 1, 1.0
-    tree._rebuild(3)
+    for share in (None, 1.0, 0.0):  # offsets, every row spilled, slots
+        if share is not None:
+            tree.store.span, tree.store.share = 1, share
+            tree._rebuild(3)
+        Refresh.load_kernels(tree.position, tree.ids, tree.store, tree.bound, tree.expire,
+                             tree.strays, tree.tier, 4)
     if ism:
         spins = LargeISM(flock, ISMParams(k=3, temperature=0.1 if noise else 0.0), 0.04)
         spins.compute_controls()

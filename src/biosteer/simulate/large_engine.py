@@ -23,6 +23,7 @@ from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid
 from biosteer.neighbours.knn import check_k
 from biosteer.neighbours.numba_cache import kernel_threads
 from biosteer.simulate.large_lists import CandidateLists
+from biosteer.simulate.large_refresh import Refresh
 from biosteer.simulate.large_strays import Strays
 from biosteer.simulate.large_tree import SearchChoice, TreeSearch, grid_row_ns, nearest_slots
 from biosteer.simulate.noise import NOISE_STREAM
@@ -33,8 +34,8 @@ IntArray = NDArray[np.int64]
 
 #: steps between attempts to leave the KD-tree mode of a crowded flock
 KD_RETRY = 16
-#: the lists are rebuilt when one step rescues n / REBUILD_STEP rows, or the rescues since
-#: the last rebuild reach n / REBUILD_TOTAL (see ``LargeTVA._compute_controls``)
+#: the lists are rebuilt (or refreshed) when one step rescues n / REBUILD_STEP rows, or the
+#: rescues since the last rebuild or refresh reach n / REBUILD_TOTAL (see ``_compute_controls``)
 REBUILD_STEP = 256
 REBUILD_TOTAL = 8
 #: cell side over the mean m-th distance of a dense grid in 3D: larger cells make the list
@@ -56,7 +57,9 @@ class LargeTVA:
     float32 about the flock's centre and the bounds rounded down to float32; the rounding is
     added to every allowance). A row that cannot be proven is searched
     exactly on the rebuild grid (a rescue); the lists are rebuilt when one step needs rescues for
-    1/256 of the rows or the rescues since the last rebuild reach n/8. Clustered flocks use a sparse
+    1/256 of the rows or the rescues since the last rebuild reach n/8 (or, in flocks the grid
+    does not suit, only the rows that ran out are searched again: a refresh, see
+    ``biosteer.simulate.large_refresh``). Clustered flocks use a sparse
     grid (see ``biosteer.neighbours.grid``); a flock too crowded even for it uses the KD-tree.
     The lists are held as int16 offsets from the row's slot, with the few rows that do not
     fit kept whole (``store``, see ``biosteer.simulate.large_lists``).
@@ -145,6 +148,7 @@ class LargeTVA:
         self._grid: Grid | None = None
         self._kd_tree = False  # the KD-tree mode (crowded flocks), not large_tree's rebuilds
         self._rebuild_due, self._rescued, self.rebuilds = True, 0.0, 0
+        self._stale, self._refresh = False, Refresh()  # lists ran out: refresh or rebuild
         self._diag: dict[str, Any] = {}
         self.noise, self.seed = float(noise), int(seed)
         self.turning_sigma = math.sqrt(2.0 * self.noise / self.dt)
@@ -247,7 +251,8 @@ class LargeTVA:
         from biosteer.simulate import large_kernels as lk
 
         n, m = self.n, self._width(k)
-        store = self.store
+        store, began = self.store, time.perf_counter()
+        self._refresh.tree = False
         same = store.fits(n, m)
         # the cell size follows the lists' radius (a sample is enough, and allocates little)
         estimate = None
@@ -301,8 +306,10 @@ class LargeTVA:
         self._search.measured(tree, (time.perf_counter() - started) / n * 1e9)
         self.strays.rebase(self.position)
         self.expire.fill(0.0)
-        self._rebuild_due, self._rescued = False, 0.0
+        self._rebuild_due = self._stale = False
+        self._rescued = 0.0
         self.rebuilds += 1
+        self._refresh.rebuilt(time.perf_counter() - began, tree)
 
     def _kd_tree_lists(self, k: int) -> None:
         """Lists of the K + 1 nearest from the reference KD-tree search (crowded flocks)."""
@@ -322,7 +329,10 @@ class LargeTVA:
         indices) too, only those agents' (``snapshot(groups=False, agents=agents)`` then).
         """
         with kernel_threads(self.n):
-            return self._compute_controls(keep, agents)
+            started = time.perf_counter()
+            out = self._compute_controls(keep, agents)
+            self._refresh.stepped(time.perf_counter() - started)
+            return out
 
     def _compute_controls(self, keep: bool, agents: IntArray | None = None
                           ) -> dict[str, float]:
@@ -338,6 +348,12 @@ class LargeTVA:
         # a crowded flock (KD-tree mode) tries the grid again every KD_RETRY steps
         if self._rebuild_due or (self._kd_tree and self.steps_done % KD_RETRY == 0):
             self._rebuild(k)
+        elif self._stale:
+            if self._refresh.run(self.position, self.ids, self.store, self.bound, self.expire,
+                                 self.strays, self.tier, min(k + 1, n - 1), gk.n_chunks(n)):
+                self._stale, self._rescued = False, 0.0
+            else:
+                self._rebuild(k)
         if self._kd_tree:
             self._kd_tree_lists(k)
         grid = self._grid
@@ -364,8 +380,8 @@ class LargeTVA:
         chunks = lk.tva_controls(
             self.position, self.frame, self._speed, self.ids, self.store.lists,
             self.store.spill, self.store.spilled, self.store.rel, self.tier, self.bound,
-            strays.ref, strays.centre, strays.shift, strays.dmax, slop, self.expire,
-            strays.travel,
+            strays.ref, strays.centre, strays.shift, strays.dmax, slop,
+            strays.grid_shift + strays.shift, strays.grid_slop, self.expire, strays.travel,
             k, float(self.params.mu), float(self.params.fallback_tol), grid.cell_start,
             grid.cell_items, grid.cell_key, grid.table, spec.origin, spec.dims, spec.inv_h,
             spec.margin, self.curvature, keep, rows, chosen, theta, fallback, defined, extra,
@@ -377,7 +393,7 @@ class LargeTVA:
         # agents, 2D/3D, uniform/clusters, 200 steps: see the commit that set them)
         self._rescued += float(sums[1])
         if sums[1] * REBUILD_STEP > n or self._rescued * REBUILD_TOTAL > n:
-            self._rebuild_due = True
+            self._stale = True
         strays.drift[:d] = sums[6:6 + d] / n
         summary = {
             "flock_contrast": float(sums[0]),
@@ -426,7 +442,9 @@ class LargeTVA:
             raise RuntimeError("snapshot: call compute_controls(keep=True) first")
         kept = self._diag["agents"]
         if agents is not None:
-            return self._subset_snapshot(groups, self._check_agents(agents))
+            from biosteer.simulate.large_subset import subset_snapshot
+
+            return subset_snapshot(self, groups, self._check_agents(agents))
         if kept is not None:
             raise RuntimeError("snapshot: compute_controls kept only some agents")
         from biosteer.simulate import large_kernels as lk
@@ -473,28 +491,3 @@ class LargeTVA:
             self._slot_of = np.empty(self.n, dtype=self.ids.dtype)
             self._slot_of[self.ids] = np.arange(self.n, dtype=self.ids.dtype)
         return self._slot_of
-
-    def _subset_snapshot(self, groups: bool, agents: IntArray) -> tuple[AgentState, Controls]:
-        """``snapshot`` of the agents ``agents`` only: the flock is not unsorted."""
-        k, ids, dg = self.k, self.ids, self._diag
-        slots = self.slot_of()[agents]
-        kept = dg["agents"]
-        if kept is None:
-            rows: Any = slots
-        elif np.array_equal(kept, agents) and not groups:
-            rows = np.arange(agents.size)
-        else:
-            raise RuntimeError("snapshot: compute_controls kept other agents (or groups "
-                               "were asked of a partial keep)")
-        used = np.full((agents.size, self.params.k_max + 1), -1, dtype=np.int64)
-        used[:, :k] = ids[dg["chosen"][rows]]
-        extra = dg["extra"][rows]
-        used[extra >= 0, k] = ids[extra[extra >= 0]]
-        diagnostics = tva_diagnostics(used, dg["fallback"][rows], dg["defined"][rows],
-                                       dg["theta"][rows],
-                                       float(dg["summary"]["flock_contrast"]), k)
-        if groups:
-            self._add_groups(diagnostics, agents)
-        state = AgentState(self.position[slots], self.frames(slots), self.speed[slots],
-                           self.time)
-        return state, Controls(self.curvature[slots], diagnostics)

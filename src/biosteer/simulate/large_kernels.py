@@ -21,7 +21,7 @@ from biosteer.simulate.large_frame_kernels import (
     tangent,
     write_frame,
 )
-from biosteer.simulate.large_list_kernels import decode, encode, spill_row
+from biosteer.simulate.large_list_kernels import DOWN32, decode, spill_row, store_row
 from biosteer.simulate.large_noise import keyed_normal
 
 configure_cache()
@@ -31,9 +31,6 @@ import numba as nb  # noqa: E402  (the cache folder must be set before numba is 
 #: columns of the per-chunk sums of ``tva_controls``: contrast, failed lists, fallbacks,
 #: tangents (3), velocities (3), and (a maximum, not a sum) the farthest stray
 N_SUMS = 10
-#: factor that makes float32 rounding (to nearest) of a non-negative bound land below it:
-#: ``float32(x (1 - 2^-23)) <= x (1 - 2^-23)(1 + 2^-24) < x``
-DOWN32 = 1.0 - 2.0**-23
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
@@ -80,45 +77,7 @@ def build_lists(position, ids, cell_start, cell_items, cell_key, table, origin, 
             knn_ball_rows(i0, i1, found, position, ids, cell_start, cell_items, cell_key,
                           table, origin, dims, inv_h, margin, stamp)
         for i in range(i0, i1):
-            if not _store_row(position, found, i - i0, i, lists, rel, span, tier, bound,
-                              everyone):
-                marked[ch] += 1
-    return marked.sum()
-
-
-@nb.njit(cache=True, error_model="numpy", inline="always")
-def _store_row(position, found, r, i, lists, rel, span, tier, bound, everyone):
-    """Row ``r`` of ``found`` (the ``m`` nearest slots of slot ``i``, sorted) as ``i``'s list
-    and ``bound[i]`` (see ``build_lists``); False when it is marked for spilling."""
-    d = position.shape[1]
-    m = lists.shape[1]
-    stored = encode(lists, rel, span, i, found, r)
-    for col in range(2):
-        j = found[r, tier - 1] if col == 0 else found[r, m - 1]
-        d2 = 0.0
-        for a in range(d):
-            dx = position[i, a] - position[j, a]
-            d2 += dx * dx
-        last = col == 1 or tier == m
-        # rounded down, so that a float32 ``bound`` still bounds (see ``DOWN32``)
-        bound[i, col] = math.inf if everyone and last else math.sqrt(d2) * DOWN32
-    return stored
-
-
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def store_lists(rows, found, position, lists, rel, span, tier, bound, nchunk):
-    """``found[b]`` (the ``m`` nearest slots of slot ``rows[b]``, sorted by (distance, id),
-    e.g. from the KD-tree) as that slot's list and bounds, as ``build_lists`` stores its
-    own; returns the number of rows marked for spilling."""
-    n = position.shape[0]
-    count = rows.shape[0]
-    everyone = lists.shape[1] >= n - 1
-    nchunk = max(min(count, nchunk), 1)
-    per = (count + nchunk - 1) // nchunk
-    marked = np.zeros(nchunk, dtype=np.int64)
-    for ch in nb.prange(nchunk):
-        for b in range(ch * per, min(count, (ch + 1) * per)):
-            if not _store_row(position, found, b, rows[b], lists, rel, span, tier, bound,
+            if not store_row(position, found, i - i0, i, lists, rel, span, tier, bound,
                               everyone):
                 marked[ch] += 1
     return marked.sum()
@@ -205,7 +164,7 @@ def _rank_tier(lists, spill, q, i, base, tier, x0, x1, x2, position, d2s, sl, id
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, bound, ref,
-                 centre, shift, dmax, slop,
+                 centre, shift, dmax, slop, grid_shift, grid_slop,
                  expire, travel, k, mu, tol,
                  cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin, curvature,
                  keep, rows, chosen,
@@ -229,6 +188,10 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
         dmax`` for all j (a bound: the last step's farthest stray, measured here, plus how
         far a step moves an agent), so an outsider is now farther than ``bound_i - delta_i -
         dmax``. slop : float, m, absolute rounding allowance.
+    grid_shift : (3,) float, m, and grid_slop : float, m: ``|position_j - g_j - grid_shift|
+        <= dmax + slop + grid_slop`` for the positions ``g`` the grid below indexes (those of
+        the last rebuild; ``shift`` and 0 until a refresh moves ``ref`` on, see
+        ``biosteer.simulate.large_refresh``).
     expire : (n,) float32, m, or empty: a row with ``travel < expire[i]`` holds the K
         nearest of its first ``tier`` in its first K entries (in its last ranking's order,
         which Algorithm 1 sums in), so it is not ranked: only the distance of its entry K
@@ -241,7 +204,7 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
         every row that was ranked whole (0 where nothing can be promised).
     k : int, K; mu : float, 1/s; tol : float, Algorithm 1's relative tolerance.
     cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin : the grid of
-        ``ref`` (dense or sparse, see ``biosteer.neighbours.grid_kernels``), searched for
+        ``g`` (dense or sparse, see ``biosteer.neighbours.grid_kernels``), searched for
         a row whose list cannot be proven to hold its K + 1 nearest.
     curvature : (n, d - 1) float, 1/m, written.
     keep : bool, also write ``chosen`` (n, K) (the K nearest slots), ``theta`` (n,)
@@ -350,8 +313,8 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                 # (the whole list's farthest would search twice the area)
                 decode(lists, spill, spilled, rel, i, seed, 0)
                 knn_range(i, i + 1, kq, seed, position, ids, cell_start, cell_items, cell_key,
-                          table, origin, dims, inv_h, margin, shift, dmax + slop, wide, no_key,
-                          i, no_stamp)
+                          table, origin, dims, inv_h, margin, grid_shift,
+                          dmax + slop + grid_slop, wide, no_key, i, no_stamp)
                 for t in range(kq):
                     sl[t] = wide[0, t]
             # Algorithm 1 on the K nearest, then the K + 1 nearest if their mean vanishes

@@ -14,6 +14,8 @@ spill much).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from biosteer.neighbours.grid_kernels import dist2, knn_range
@@ -25,6 +27,9 @@ import numba as nb  # noqa: E402  (the cache folder must be set before numba is 
 
 #: work units of ``seed_limits`` (each holds one decoded row)
 SEED_CHUNKS = 256
+#: factor that makes float32 rounding (to nearest) of a non-negative bound land below it:
+#: ``float32(x (1 - 2^-23)) <= x (1 - 2^-23)(1 + 2^-24) < x``
+DOWN32 = 1.0 - 2.0**-23
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
@@ -69,6 +74,50 @@ def encode(lists, rel, span, i, slots, r):
     for t in range(m):
         lists[i, t] = slots[r, t] - i
     return True
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def store_row(position, found, r, i, lists, rel, span, tier, bound, everyone):
+    """Row ``r`` of ``found`` (the ``m`` nearest slots of slot ``i``, sorted) as ``i``'s list
+    and ``bound[i]`` (see ``build_lists``); False when it is marked for spilling."""
+    stored = encode(lists, rel, span, i, found, r)
+    row_bounds(position, found, r, i, lists.shape[1], tier, bound, everyone)
+    return stored
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def row_bounds(position, found, r, i, m, tier, bound, everyone):
+    """``bound[i]`` of the list ``found[r]`` (the ``m`` nearest of slot ``i``, sorted): the
+    distances of its ``tier``-th and its m-th, rounded down (see ``build_lists``)."""
+    d = position.shape[1]
+    for col in range(2):
+        j = found[r, tier - 1] if col == 0 else found[r, m - 1]
+        d2 = 0.0
+        for a in range(d):
+            dx = position[i, a] - position[j, a]
+            d2 += dx * dx
+        last = col == 1 or tier == m
+        # rounded down, so that a float32 ``bound`` still bounds (see ``DOWN32``)
+        bound[i, col] = math.inf if everyone and last else math.sqrt(d2) * DOWN32
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def store_lists(rows, found, position, lists, rel, span, tier, bound, nchunk):
+    """``found[b]`` (the ``m`` nearest slots of slot ``rows[b]``, sorted by (distance, id),
+    e.g. from the KD-tree) as that slot's list and bounds, as ``build_lists`` stores its
+    own; returns the number of rows marked for spilling."""
+    n = position.shape[0]
+    count = rows.shape[0]
+    everyone = lists.shape[1] >= n - 1
+    nchunk = max(min(count, nchunk), 1)
+    per = (count + nchunk - 1) // nchunk
+    marked = np.zeros(nchunk, dtype=np.int64)
+    for ch in nb.prange(nchunk):
+        for b in range(ch * per, min(count, (ch + 1) * per)):
+            if not store_row(position, found, b, rows[b], lists, rel, span, tier, bound,
+                              everyone):
+                marked[ch] += 1
+    return marked.sum()
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")

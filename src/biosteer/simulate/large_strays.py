@@ -4,7 +4,9 @@
 ``ref`` (float32, about ``centre``), the common ``shift`` they are moved by (the flock's mean
 drift, which keeps the strays small), the bound ``dmax`` on every agent's stray from them, the
 farthest any agent can have moved since the rebuild (``travel``, which the held rows' promises
-are kept in), and the rounding every proof allows for (``slop``).
+are kept in), and the rounding every proof allows for (``slop``). A refresh
+(``biosteer.simulate.large_refresh``) moves the rebuild positions on without a new grid: the
+grid's positions are then ``grid_shift`` and ``grid_slop`` off the strays' own frame.
 """
 
 from __future__ import annotations
@@ -25,7 +27,9 @@ class Strays:
     """The rebuild positions of a ``dim``-dimensional flock and the strays from them.
 
     ``ref`` (n, dim) float32, empty while there is none (before the first rebuild, and in the
-    KD-tree mode); ``centre``, ``shift``, ``drift`` (3,) m, m, m/s; ``dmax``, ``travel`` m.
+    KD-tree mode); ``centre``, ``shift``, ``drift`` (3,) m, m, m/s; ``dmax``, ``travel`` m;
+    ``grid_shift`` (3,) m and ``grid_slop`` m, what the rebuild grid's positions ``g`` are
+    off: ``|position_j - g_j - grid_shift - shift| <= dmax + slop() + grid_slop``.
     """
 
     def __init__(self, dim: int) -> None:
@@ -36,14 +40,24 @@ class Strays:
         self.drift = np.zeros(3)
         self.dmax = 0.0
         self.travel = 0.0
+        self.grid_shift = np.zeros(3)
+        self.grid_slop = 0.0
         self._error = 0.0
         self._scale = 0.0
         self._measured = (-1, 0.0)
 
-    def rebase(self, position: Any) -> None:
-        """``position`` (n, dim) become the rebuild positions: nothing has strayed or
-        travelled since."""
+    def rebase(self, position: Any, refresh: bool = False) -> None:
+        """``position`` (n, dim) become the rebuild positions (those of a new grid): nothing has
+        strayed or travelled since. ``refresh``: the grid and the lists stay (a refresh),
+        so ``travel`` goes on and the grid is now as far off as the strays were."""
         from biosteer.simulate import large_layout_kernels as lay
+
+        if refresh:
+            grid_shift, grid_slop = self.grid_shift + self.shift, self.grid_slop + self.dmax
+            grid_slop += self.slop()
+            travel = self.travel
+        else:
+            grid_shift, grid_slop, travel = np.zeros(3), 0.0, 0.0
 
         self.ref = np.empty((0, self.dim), dtype=REF_DTYPE)  # freed before its successor
         low, high = bounding_box(position)
@@ -59,7 +73,7 @@ class Strays:
         self._error = math.sqrt(self.dim) * 2.0**-24 * (half + 1e-12 * self._scale)
         self.shift = np.zeros(3)
         self.dmax = 0.0
-        self.travel = 0.0
+        self.travel, self.grid_shift, self.grid_slop = travel, grid_shift, grid_slop
 
     def clear(self) -> None:
         """No rebuild positions (the KD-tree mode, whose lists need no proof)."""

@@ -12,7 +12,7 @@ and 10^6 agents, 2D and 3D, uniform or mixed, against 4.1-8.6 us for scipy's cKD
 within each row's last list, which takes it from 1.5-1.6 to 1.0-1.2 us in 2D and from 2.9-3.0
 to 1.9-2.0 us in 3D, 10^6 mixed agents): its lists are ``knn``'s,
 the same agents in the same order (ties by index), stored and bounded as ``build_lists``
-stores its own (``large_kernels.store_lists``), and the rows that spill are taken from it too.
+stores its own (``large_list_kernels.store_lists``), and the rows that spill are taken from it too.
 
 Which search builds the lists is measured, per engine (``SearchChoice``): a sparse grid whose
 rebuild took more than ``TREE_PRIOR_NS`` per agent (before its first, a cold search of a few
@@ -143,7 +143,10 @@ class TreeSearch:
                  self.stop, self.low, self.high)
         self._at: Any = None
 
-    def _nearest(self, ats: Any, m: int, limits: Any = None) -> Any:
+    def nearest(self, ats: Any, m: int, limits: Any = None) -> Any:
+        """(r, m) the ``m`` nearest slots of the tree positions ``ats`` (r,), sorted by
+        (distance, agent index); ``limits`` (r,), or None: squared distances within which
+        each row's ``m`` nearest are known to lie (``large_list_kernels.seed_limits``)."""
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.neighbours import tree_kernels as tk
 
@@ -153,13 +156,17 @@ class TreeSearch:
                         self.stop, self.low, self.high, out, gk.n_chunks(ats.size))
         return out
 
-    def slots(self, rows: Any, m: int) -> Any:
-        """(r, m) the ``m`` nearest slots of the slots ``rows`` (r,), sorted by (distance,
-        agent index); the type of ``CandidateLists.store_marked``'s ``search``."""
+    def at(self, rows: Any) -> Any:
+        """(r,) the tree positions of the slots ``rows`` (``order`` inverted)."""
         if self._at is None:  # each slot's tree position, once asked for
             self._at = np.empty(self.order.size, dtype=np.int64)
             self._at[self.order] = np.arange(self.order.size)
-        return self._nearest(self._at[np.asarray(rows)], m)
+        return self._at[np.asarray(rows)]
+
+    def slots(self, rows: Any, m: int) -> Any:
+        """(r, m) the ``m`` nearest slots of the slots ``rows`` (r,), sorted by (distance,
+        agent index); the type of ``CandidateLists.store_marked``'s ``search``."""
+        return self.nearest(self.at(rows), m)
 
     def store(self, store: Any, tier: int, bound: Any, nchunk: int, warm: bool) -> int:
         """Every slot's list of the ``m`` nearest (``m <= n - 1``) into ``store`` (a
@@ -168,7 +175,6 @@ class TreeSearch:
         ``large_kernels.build_lists`` does. ``warm``: the store holds the last lists
         (renumbered to these slots): each row's search starts within the farthest agent of
         its last list (a rebuild of 10^6 mixed agents: see the commit that added it)."""
-        from biosteer.simulate import large_kernels as lk
         from biosteer.simulate import large_list_kernels as ll
 
         lists, rel = store.lists, store.rel
@@ -182,7 +188,7 @@ class TreeSearch:
                 limits = np.empty(ats.size)
                 ll.seed_limits(rows, self.position, lists, store.spill, store.spilled, rel,
                                limits)
-            marked += int(lk.store_lists(rows, self._nearest(ats, m, limits), self.position,
+            marked += int(ll.store_lists(rows, self.nearest(ats, m, limits), self.position,
                                          lists, rel, store.span, tier, bound, nchunk))
         return marked
 
