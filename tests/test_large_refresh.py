@@ -21,7 +21,7 @@ def always_refresh(engine: LargeTVA, in_row: int = 1 << 30) -> LargeTVA:
     rebuilds): the choice is timed, and small flocks' rebuilds are cheap; it moves only which
     rows are searched when, never the lists."""
     refresh = engine._refresh
-    refresh.worth = lambda n, stale: refresh.tree and refresh._in_row < in_row  # type: ignore
+    refresh.worth = lambda n, stale: refresh.tree and refresh._in_row < in_row  # type: ignore[method-assign]
     return engine
 
 
@@ -135,9 +135,10 @@ def test_grid_built_lists_are_never_refreshed() -> None:
 def test_refresh_choice_follows_what_was_measured() -> None:
     choice = Refresh()
     assert not choice.worth(100, 1)  # no rebuild yet
-    choice.rebuilt(1e-3, tree=False)
-    assert not choice.worth(100, 1)  # the grid's rebuild: no refresh
-    choice.rebuilt(1e-3, tree=True)
+    choice.rebuilt(1e-3, None)
+    assert not choice.worth(100, 1)  # the grid's rebuild: no tree to refit, no refresh
+    tree = object()  # the last rebuild's TreeSearch
+    choice.rebuilt(1e-3, tree)
     # before any refresh: the rebuild's time a row, for each stale row, against half of it
     assert choice.worth(100, 50) and not choice.worth(100, 51)
     choice.base_ns, choice.row_ns = 2_000.0, 10_000.0  # 0.2 ms for the flock, 10 us a row
@@ -149,15 +150,17 @@ def test_refresh_choice_follows_what_was_measured() -> None:
     assert choice.worth(100, 90)
     choice._in_row = REFRESH_RETRY
     assert not choice.worth(100, 1)  # a rebuild after REFRESH_RETRY refreshes in a row
-    choice.rebuilt(1e-3, tree=True)
+    choice.rebuilt(1e-3, tree)
     assert choice.worth(100, 1)
+    choice.forget()  # a rebuild begins: its tree is let go
+    assert not choice.worth(100, 1) and choice.search is None
 
 
 def test_refresh_cycles_are_timed_per_step() -> None:
     choice = Refresh()
-    choice.rebuilt(0.5, tree=True)
+    choice.rebuilt(0.5, None)
     for seconds in (0.6, 0.1, 0.1, 0.2):
         choice.stepped(seconds)
-    choice.rebuilt(0.5, tree=True)
+    choice.rebuilt(0.5, None)
     assert choice.rate["rebuild"] == pytest.approx(0.25)
     assert math.isnan(choice.rate["refresh"])

@@ -164,3 +164,26 @@ def test_the_grids_sample_spreads_its_batches_and_stops_at_its_cap(
             assert rows.size == lt.SAMPLE_BATCH and rows.min() < n / 8 and rows.max() > n * 7 / 8
         if cap:  # every row once
             assert np.unique(np.concatenate(batches)).size == lt.SAMPLE_ROWS
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_a_refitted_tree_finds_what_a_new_one_finds(d: int) -> None:
+    """Agents moved far from where the tree was built (several leaves' widths): the refitted
+    tree's boxes are tight around the new positions, and its nearest are a new tree's."""
+    rng = np.random.default_rng(d)
+    n, m = 5000, 12
+    position = mixed_flock(n, d, seed=d).position.copy()
+    ids = np.arange(n, dtype=np.int32)
+    old = TreeSearch(position, ids)
+    position += rng.normal(size=position.shape) * 0.5
+    old.refit(position)
+    fresh = TreeSearch(position, ids)
+    rows = np.arange(0, n, 7)
+    np.testing.assert_array_equal(old.slots(rows, m), fresh.slots(rows, m))
+    leaf = (1 << old.levels) - 1
+    for u in (0, 1, leaf, leaf + 3):
+        inside = position[old.order[old.start[u]:old.stop[u]]]
+        np.testing.assert_array_equal(old.low[u], inside.min(axis=0))
+        np.testing.assert_array_equal(old.high[u], inside.max(axis=0))
+    with pytest.raises(ValueError, match="position: expected shape"):
+        old.refit(position[:10])

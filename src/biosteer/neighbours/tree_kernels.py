@@ -143,6 +143,29 @@ def build(position, ids, levels, order, tpos, tids, start, stop, low, high):
         tids[t] = ids[order[t]]
 
 
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def refit(position, levels, order, tpos, start, stop, low, high):
+    """The tree ``build`` made, moved to the positions ``position`` (n, d) of the same slots:
+    ``tpos`` taken again, every box made tight around its agents' new positions, leaves
+    first (each agent stays in its leaf, so boxes may overlap more as agents move, and a
+    search then walks more leaves; its results are exact all the same)."""
+    n = position.shape[0]
+    d = position.shape[1]
+    for t in nb.prange(n):
+        s = order[t]
+        for c in range(d):
+            tpos[t, c] = position[s, c]
+    first = (1 << levels) - 1
+    for u in nb.prange(first, 2 * first + 1):
+        _box(tpos, start[u], stop[u], low, high, u)
+    for level in range(levels - 1, -1, -1):
+        first = (1 << level) - 1
+        for u in nb.prange(first, 2 * first + 1):
+            for c in range(d):
+                low[u, c] = min(low[2 * u + 1, c], low[2 * u + 2, c])
+                high[u, c] = max(high[2 * u + 1, c], high[2 * u + 2, c])
+
+
 @nb.njit(cache=True, error_model="numpy", inline="always")
 def _box_d2(low, high, u, x0, x1, x2, d):
     """Squared distance from the point to node ``u``'s box, summed as ``dist2`` sums (the gap

@@ -88,7 +88,7 @@ def prepare_kernels(dim: int, *, noise: bool = False, groups: bool = True, ism: 
                lay.permute_columns, lay.permute_rows, lay.permute_rows_near, lay.reach_of,
                ll.renumber, ll.spill_lists, ll.seed_limits, lay.centred,
                fk.to_frames, ek.bounding_box, tk.build, tk.nearest_rows, rk.shrink_bounds,
-               rk.store_refreshed]
+               rk.store_refreshed, tk.refit]
     kernels += [fk.to_quaternions] if dim == 3 else []
     kernels += [gr.label_groups] if groups else []
     if noise:

@@ -252,7 +252,7 @@ class LargeTVA:
 
         n, m = self.n, self._width(k)
         store, began = self.store, time.perf_counter()
-        self._refresh.tree = False
+        self._refresh.forget()
         same = store.fits(n, m)
         # the cell size follows the lists' radius (a sample is enough, and allocates little)
         estimate = None
@@ -309,7 +309,7 @@ class LargeTVA:
         self._rebuild_due = self._stale = False
         self._rescued = 0.0
         self.rebuilds += 1
-        self._refresh.rebuilt(time.perf_counter() - began, tree)
+        self._refresh.rebuilt(time.perf_counter() - began, search)
 
     def _kd_tree_lists(self, k: int) -> None:
         """Lists of the K + 1 nearest from the reference KD-tree search (crowded flocks)."""

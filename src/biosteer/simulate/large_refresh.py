@@ -12,13 +12,16 @@ A refresh moves the rebuild positions on to the positions now (``Strays.rebase(r
 the grid stays the last rebuild's, searched for rescues as far off as the strays have added up):
 every list kept has its bounds moved with them (``shrink_bounds``: less its own stray and the
 farthest any other agent's), and the *stale* rows, left with less than half the room they were
-built with, are searched again on a KD-tree of the positions now, each within its last list,
-and stored with fresh bounds (``store_refreshed``). The lists are the same exact lists; only
-which rows are searched when changes.
+built with, are searched again, each within its last list, and stored with fresh bounds
+(``store_refreshed``). They are searched on the last rebuild's KD-tree, kept and refitted to
+the positions now (``tree_kernels.refit``: every agent stays in its leaf, the boxes are made
+tight again; 9-17 ns an agent against 140-180 for a new tree, and a search 5-30 % slower 10-60
+steps after the build, the same lists: 10^6 mixed agents, 2D). The lists are the same exact
+lists; only which rows are searched when changes.
 
-Only where the last rebuild searched the tree: a grid that suits the flock rebuilds at
-0.3-0.4 us an agent, about what building the tree (0.18-0.20 us an agent) and searching a
-fifth of the rows (1.1 us a row) would take (10^6 mixed agents, 2D). Then by what was
+Only where the last rebuild searched the tree (the tree a refresh refits): a grid that suits the
+flock rebuilds at 0.3-0.4 us an agent, about what building a tree and searching a quarter of the
+rows (0.7-0.8 us a row) would take. Then by what was
 measured (``Refresh``): the first refresh is made when its estimate (the last rebuild's time
 per agent for each stale row) is at most half the rebuild's time, so that it costs less than
 the rebuild it replaces even if the next comes twice as soon; from then on, whichever of a
@@ -55,16 +58,23 @@ class Refresh:
     def __init__(self) -> None:
         self.rebuild_s = math.nan
         self.tree = False
-        self.base_ns = math.nan  # per agent: the pass over the bounds and the tree's build
+        self.search: TreeSearch | None = None  # the last rebuild's tree, refitted to refresh
+        self.base_ns = math.nan  # per agent: the passes over the bounds and the tree's refit
         self.row_ns = math.nan  # per stale row: its search and storing it
         self.count = 0
         self.rate = {"rebuild": math.nan, "refresh": math.nan}  # s per step of the last cycle
         self._kind, self._spent, self._steps, self._in_row = "rebuild", 0.0, 0, 0
 
-    def rebuilt(self, seconds: float, tree: bool) -> None:
-        """A rebuild took ``seconds`` (wall), and searched the tree or not: a new cycle."""
+    def forget(self) -> None:
+        """A rebuild begins: the last one's tree is let go (before the new one's memory)."""
+        self.tree, self.search = False, None
+
+    def rebuilt(self, seconds: float, search: Any) -> None:
+        """A rebuild took ``seconds`` (wall), and searched ``search`` (its ``TreeSearch``,
+        kept to be refitted) or the grid (None): a new cycle."""
         self._cycle("rebuild")
-        self.rebuild_s, self.tree, self._in_row = seconds, tree, 0
+        self.rebuild_s, self.search, self._in_row = seconds, search, 0
+        self.tree = search is not None
 
     def stepped(self, seconds: float) -> None:
         """A ``compute_controls`` took ``seconds`` (wall)."""
@@ -96,7 +106,9 @@ class Refresh:
         from biosteer.simulate import large_refresh_kernels as rk
 
         n, m = store.lists.shape
-        if not (self.tree and n == position.shape[0] == strays.ref.shape[0] and m < n - 1):
+        tree = self.search
+        if not (self.tree and tree is not None and n == position.shape[0] == strays.ref.shape[0]
+                and m < n - 1):
             return False
         self._cycle(self._kind)  # the cycle ends here: its cost a step is known
         if self.count == 0:  # the kernels' first calls load them (untimed: see grid_row_ns)
@@ -112,7 +124,7 @@ class Refresh:
         strays.rebase(position, refresh=True)
         rows = np.flatnonzero(stale).astype(ids.dtype)
         del stale
-        tree = TreeSearch(position, ids)
+        tree.refit(position)
         # in the tree's order: each block's rows are near each other
         ats = np.sort(tree.at(rows))
         rows = tree.order[ats].astype(ids.dtype)
@@ -136,10 +148,15 @@ class Refresh:
 
     @staticmethod
     def load_kernels(position: Any, ids: Any, store: Any, bound: Any, expire: Any, strays: Any,
-              tier: int, kq: int) -> None:
-        """The refresh's kernels called on no rows (they are loaded, or compiled, on their
-        first call in a process: not a cost of the refresh)."""
+                     tier: int, kq: int) -> None:
+        """The refresh's kernels called on no rows, and the tree's refit on a tree of one
+        agent (they are loaded, or compiled, on their first call in a process: not a cost of
+        the refresh)."""
+        from biosteer.neighbours import tree_kernels as tk
         from biosteer.simulate import large_refresh_kernels as rk
+
+        one, at = np.zeros((1, position.shape[1])), np.zeros(1, dtype=np.int64)
+        tk.refit(one, 0, at, one.copy(), at, at + 1, one.copy(), one.copy())
 
         rk.shrink_bounds(position[:0], strays.ref[:0], strays.centre, strays.shift, 0.0,
                          store.lists[:0], store.spill, store.spilled, store.rel, bound[:0], kq,

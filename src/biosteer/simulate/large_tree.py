@@ -143,6 +143,17 @@ class TreeSearch:
                  self.stop, self.low, self.high)
         self._at: Any = None
 
+    def refit(self, position: NDArray[np.float64]) -> None:
+        """The tree moved to ``position`` (n, d), the positions its slots hold now (the same
+        slots: no re-sort since it was built), by ``tree_kernels.refit``."""
+        from biosteer.neighbours import tree_kernels as tk
+
+        if position.shape != self.tpos.shape:
+            raise ValueError(f"position: expected shape {self.tpos.shape}, got {position.shape}")
+        self.position = position
+        tk.refit(position, self.levels, self.order, self.tpos, self.start, self.stop, self.low,
+                 self.high)
+
     def nearest(self, ats: Any, m: int, limits: Any = None) -> Any:
         """(r, m) the ``m`` nearest slots of the tree positions ``ats`` (r,), sorted by
         (distance, agent index); ``limits`` (r,), or None: squared distances within which
