@@ -4,29 +4,32 @@ A rebuild (``LargeTVA._rebuild``) gives every agent a new list. In a flock of ve
 densities (``benchmarks/scale.py --layout mixed``: 20 clusters whose widths span two decades)
 the densest clusters' lists run out within a few steps, the sparse ones' after a hundred, and
 each rebuild was for everyone: 10^6 agents in 2D rebuilt every 5-6 steps at 1.0-1.2 us an
-agent (a KD-tree's search: the grid does not suit the flock), 78 % of the run's time. At the
-rebuild that the rescues asked for, 15 % of the rows had no room left once the others' strays
-were allowed for, and 34 % less than half the room they were built with.
+agent (a KD-tree's search: the grid does not suit the flock), 78 % of the run's time, though
+at each 15 % of the rows had no room left once the others' strays were allowed for, and most
+of the others plenty: a refresh there finds 15-22 % of the rows stale, every 5 steps.
 
 A refresh moves the rebuild positions on to the positions now (``Strays.rebase(refresh=True)``;
 the grid stays the last rebuild's, searched for rescues as far off as the strays have added up):
 every list kept has its bounds moved with them (``shrink_bounds``: less its own stray and the
-farthest any other agent's), and the *stale* rows, left with less than half the room they were
-built with, are searched again, each within its last list, and stored with fresh bounds
-(``store_refreshed``). They are searched on the last rebuild's KD-tree, kept and refitted to
-the positions now (``tree_kernels.refit``: every agent stays in its leaf, the boxes are made
-tight again; 9-17 ns an agent against 140-180 for a new tree, and a search 5-30 % slower 10-60
-steps after the build, the same lists: 10^6 mixed agents, 2D). The lists are the same exact
-lists; only which rows are searched when changes.
+farthest any other agent's), and the *stale* rows, whose room left is less than they have just
+lost (at that pace they would run out before the next refresh), are searched again, each
+within its last list, and stored with fresh bounds (``store_refreshed``). They are searched on
+the last rebuild's KD-tree, kept and refitted to the positions now (``tree_kernels.refit``:
+every agent stays in its leaf, the boxes are made tight again; 9-17 ns an agent against 140-180
+for a new tree, and a search 5-30 % slower 10-60 steps after the build, the same lists: 10^6
+mixed agents, 2D). The lists are the same exact lists; only which rows are searched when
+changes.
 
-Only where the last rebuild searched the tree (the tree a refresh refits): a grid that suits the
-flock rebuilds at 0.3-0.4 us an agent, about what building a tree and searching a quarter of the
-rows (0.7-0.8 us a row) would take. Then by what was
-measured (``Refresh``): the first refresh is made when its estimate (the last rebuild's time
-per agent for each stale row) is at most half the rebuild's time, so that it costs less than
-the rebuild it replaces even if the next comes twice as soon; from then on, whichever of a
-refresh and a rebuild gave the cheaper steps from it to the next, and a rebuild after
-``REFRESH_RETRY`` refreshes in a row (it renews every list and the grid, and is measured again).
+Only where the last rebuild searched the tree (the tree a refresh refits). A grid that suits
+the flock rebuilds at 0.3-0.4 us an agent, about what building a tree and searching the 17-20 %
+of stale rows (0.7-0.8 us a row) would take in the clustered flock of 10^6 (2D), and a tree
+held between its rebuilds (~42 B an agent) would take it past its memory target (110 of 120 B
+an agent). Then by what was measured (``Refresh``): the first refresh is made when its
+estimate (the last rebuild's time per agent for each stale row) is at most half the rebuild's
+time, so that it costs less than the rebuild it replaces even if the next comes twice as soon;
+from then on, whichever of a refresh and a rebuild gave the cheaper steps from it to the next,
+and a rebuild after ``REFRESH_RETRY`` refreshes in a row (it renews every list and the grid,
+and is measured again).
 """
 
 from __future__ import annotations

@@ -25,10 +25,11 @@ def shrink_bounds(position, ref, centre, shift, cut, lists, spill, spilled, rel,
     it at the rebuild positions ``centre + ref`` (see ``large_kernels.tva_controls``); each
     has strayed by at most ``cut`` (m: the others' bound ``dmax`` plus the rounding ``slop``)
     and ``i`` by ``delta_i``, so each is now at least ``bound[i] - delta_i - cut`` away:
-    the bounds once ``position`` are the rebuild positions. A row is *stale* when that leaves
-    it less than half the room its list was built with (between the distance of its entry
-    ``kq - 1``, its (K+1)-th as last ranked, and ``bound[i, 1]``), or none; ``inf`` bounds
-    (a list of everyone) stay.
+    the bounds once ``position`` are the rebuild positions. A row is *stale* when the room
+    this leaves it (from the distance of its entry ``kq - 1``, its (K+1)-th as last ranked,
+    to its new ``bound[i, 1]``) is less than it has just lost (``delta_i + cut``): at the
+    same pace it would run out before the next refresh. ``inf`` bounds (a list of everyone)
+    stay.
 
     ``stale`` (n,) bool, written with ``apply`` (else may be empty). Returns the number of
     stale rows.
@@ -52,6 +53,7 @@ def shrink_bounds(position, ref, centre, shift, cut, lists, spill, spilled, rel,
             if outer != math.inf:
                 decode(lists, spill, spilled, rel, i, row, 0)
                 j = row[0, kq - 1]
+                # outer - less - r < less: the room left is less than the room lost
                 old = j < 0 or 0.5 * (outer - math.sqrt(dist2(position, j, x0, x1, x2))) < less
             if apply:
                 for col in range(2):
