@@ -164,3 +164,26 @@ def test_refresh_cycles_are_timed_per_step() -> None:
     choice.rebuilt(0.5, None)
     assert choice.rate["rebuild"] == pytest.approx(0.25)
     assert math.isnan(choice.rate["refresh"])
+
+
+def test_lists_that_ran_out_in_a_flock_gone_crowded_are_rebuilt_once() -> None:
+    """Lists ran out and the rebuild found the flock too crowded for any grid (the KD-tree
+    mode): that answers them; the grid is tried again only every KD_RETRY steps."""
+    from biosteer.geometry.frames import frames_from_headings
+    from biosteer.simulate.large_engine import KD_RETRY
+
+    rng = np.random.default_rng(2)
+    n = 400
+    # two stacks of 150 agents at one point each, each stack heading one way: they stay
+    # stacked (same neighbours, same turn), and no cell size splits them
+    position = np.concatenate([np.repeat(np.array([[0.0, 0.0], [30.0, 5.0]]), 150, axis=0),
+                               rng.uniform(-50, 50, (100, 2))])
+    heading = np.concatenate([np.zeros(150), np.full(150, 1.0), rng.uniform(0, 6, 100)])
+    engine = LargeTVA(AgentState(position, frames_from_headings(heading), np.full(n, 0.05)),
+                      TVAParams(k=4, mu=1.0), 0.04)
+    engine.step()
+    assert engine._kd_tree and engine.rebuilds == 0
+    engine._stale = True  # as the rescues of a step would set it
+    for _ in range(KD_RETRY - 2):
+        engine.step()
+    assert engine.rebuilds == 0 and not engine._stale and engine._refresh.count == 0

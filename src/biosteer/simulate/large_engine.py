@@ -270,7 +270,7 @@ class LargeTVA:
         if grid.crowded:
             self._grid = grid
             store.clear()
-            self._rebuild_due = False
+            self._rebuild_due = self._stale = False
             return
         self._resort(grid.cell_items)
         # after the re-sort the cells hold consecutive slots: keep the grid without its items
