@@ -146,6 +146,11 @@ def test_refresh_choice_follows_what_was_measured() -> None:
     # once a cycle of each was measured: the cheaper a step
     choice.rate = {"rebuild": 1e-4, "refresh": 2e-4}
     assert not choice.worth(100, 1)
+    for _ in range(REFRESH_RETRY - 1):  # rebuilds in a row: a refresh is measured again
+        choice.rebuilt(1e-3, tree)
+    assert choice.worth(100, 1)
+    choice._rebuilt_in_row = 0
+    assert not choice.worth(100, 1)
     choice.rate = {"rebuild": 2e-4, "refresh": 1e-4}
     assert choice.worth(100, 90)
     choice._in_row = REFRESH_RETRY

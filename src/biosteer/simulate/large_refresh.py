@@ -29,7 +29,7 @@ estimate (the last rebuild's time per agent for each stale row) is at most half 
 time, so that it costs less than the rebuild it replaces even if the next comes twice as soon;
 from then on, whichever of a refresh and a rebuild gave the cheaper steps from it to the next,
 and a rebuild after ``REFRESH_RETRY`` refreshes in a row (it renews every list and the grid,
-and is measured again).
+and is measured again), and a refresh after as many rebuilds in a row (measured again too).
 """
 
 from __future__ import annotations
@@ -46,7 +46,8 @@ from biosteer.simulate.large_tree import TREE_BLOCK, TreeSearch
 #: the last rebuild's time
 REFRESH_SHARE = 0.5
 #: refreshes in a row after which the lists are rebuilt (the grid's strays reset, the state
-#: re-sorted, the rebuild's cost measured again)
+#: re-sorted, the rebuild's cost measured again), and rebuilds in a row on the tree after which
+#: a refresh is tried again though its last cycle cost more (the flock may have changed)
 REFRESH_RETRY = 8
 
 
@@ -67,6 +68,7 @@ class Refresh:
         self.count = 0
         self.rate = {"rebuild": math.nan, "refresh": math.nan}  # s per step of the last cycle
         self._kind, self._spent, self._steps, self._in_row = "rebuild", 0.0, 0, 0
+        self._rebuilt_in_row = 0
 
     def forget(self) -> None:
         """A rebuild begins: the last one's tree is let go (before the new one's memory)."""
@@ -78,6 +80,7 @@ class Refresh:
         self._cycle("rebuild")
         self.rebuild_s, self.search, self._in_row = seconds, search, 0
         self.tree = search is not None
+        self._rebuilt_in_row += 1
 
     def stepped(self, seconds: float) -> None:
         """A ``compute_controls`` took ``seconds`` (wall)."""
@@ -95,7 +98,8 @@ class Refresh:
         if not (self.tree and self.rebuild_s > 0) or self._in_row >= REFRESH_RETRY:
             return False
         if not math.isnan(self.rate["refresh"] + self.rate["rebuild"]):
-            return self.rate["refresh"] <= self.rate["rebuild"]
+            return (self.rate["refresh"] <= self.rate["rebuild"]
+                    or self._rebuilt_in_row >= REFRESH_RETRY)
         per_row = self.rebuild_s / n * 1e9 if math.isnan(self.row_ns) else self.row_ns
         base = 0.0 if math.isnan(self.base_ns) else self.base_ns
         return (base * n + per_row * stale) * 1e-9 <= REFRESH_SHARE * self.rebuild_s
@@ -145,7 +149,7 @@ class Refresh:
         self.base_ns = (searched - started) / n * 1e9
         self.row_ns = (done - searched) / max(rows.size, 1) * 1e9
         self.count += 1
-        self._in_row += 1
+        self._in_row, self._rebuilt_in_row = self._in_row + 1, 0
         self._cycle("refresh")
         return True
 
