@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from biosteer.simulate.large_tree import TREE_BLOCK, TreeSearch
+from biosteer.simulate.large_tree import TreeSearch
 
 #: before a refresh has been measured, one is made while its estimate is at most this share of
 #: the last rebuild's time
@@ -61,7 +61,6 @@ class Refresh:
 
     def __init__(self) -> None:
         self.rebuild_s = math.nan
-        self.tree = False
         self.search: TreeSearch | None = None  # the last rebuild's tree, refitted to refresh
         self.base_ns = math.nan  # per agent: the passes over the bounds and the tree's refit
         self.row_ns = math.nan  # per stale row: its search and storing it
@@ -70,16 +69,20 @@ class Refresh:
         self._kind, self._spent, self._steps, self._in_row = "rebuild", 0.0, 0, 0
         self._rebuilt_in_row = 0
 
+    @property
+    def tree(self) -> bool:
+        """Whether the last rebuild searched the tree (kept in ``search``)."""
+        return self.search is not None
+
     def forget(self) -> None:
         """A rebuild begins: the last one's tree is let go (before the new one's memory)."""
-        self.tree, self.search = False, None
+        self.search = None
 
     def rebuilt(self, seconds: float, search: Any) -> None:
         """A rebuild took ``seconds`` (wall), and searched ``search`` (its ``TreeSearch``,
         kept to be refitted) or the grid (None): a new cycle."""
         self._cycle("rebuild")
         self.rebuild_s, self.search, self._in_row = seconds, search, 0
-        self.tree = search is not None
         self._rebuilt_in_row += 1
 
     def stepped(self, seconds: float) -> None:
@@ -109,18 +112,18 @@ class Refresh:
         """Refresh the stale rows of the lists ``store`` (a ``CandidateLists``) with
         ``bound``, ``expire`` and ``strays`` (see ``LargeTVA``), if ``worth`` it; False
         (nothing changed) when a rebuild should be made instead."""
-        from biosteer.simulate import large_list_kernels as ll
         from biosteer.simulate import large_refresh_kernels as rk
 
         n, m = store.lists.shape
         tree = self.search
-        if not (self.tree and tree is not None and n == position.shape[0] == strays.ref.shape[0]
-                and m < n - 1):
+        if tree is None or not n == position.shape[0] == strays.ref.shape[0] or m >= n - 1:
             return False
         self._cycle(self._kind)  # the cycle ends here: its cost a step is known
         if self.count == 0:  # the kernels' first calls load them (untimed: see grid_row_ns)
             self.load_kernels(position, ids, store, bound, expire, strays, tier, kq)
         started = time.perf_counter()
+        # counted first, the bounds left as they are: a declined refresh changes nothing (a
+        # rebuild's cell size follows the bounds)
         args = (position, strays.ref, strays.centre, strays.shift, strays.dmax + strays.slop(),
                 store.lists, store.spill, store.spilled, store.rel, bound, kq)
         if not self.worth(n, int(rk.shrink_bounds(*args, False, np.empty(0, np.bool_),
@@ -129,25 +132,18 @@ class Refresh:
         stale = np.empty(n, dtype=np.bool_)
         rk.shrink_bounds(*args, True, stale, nchunk)
         strays.rebase(position, refresh=True)
-        rows = np.flatnonzero(stale).astype(ids.dtype)
+        rows = np.flatnonzero(stale)
         del stale
         tree.refit(position)
-        # in the tree's order: each block's rows are near each other
-        ats = np.sort(tree.at(rows))
-        rows = tree.order[ats].astype(ids.dtype)
+        ats = np.sort(tree.at(rows))  # in the tree's order: each block's rows are near
         searched = time.perf_counter()
-        for b0 in range(0, rows.size, TREE_BLOCK):
-            block = rows[b0:b0 + TREE_BLOCK]
-            limits = np.empty(block.size)  # each row's search starts within its last list
-            ll.seed_limits(block, position, store.lists, store.spill, store.spilled, store.rel,
-                           limits)
-            found = tree.nearest(ats[b0:b0 + TREE_BLOCK], m, limits)
+        for block, found in tree.warm_blocks(m, store, ats):
             rk.store_refreshed(block, found, position, store.lists, store.spill,
                                store.spilled, store.rel, store.span, tier, bound, expire,
                                nchunk)
         done = time.perf_counter()
         self.base_ns = (searched - started) / n * 1e9
-        self.row_ns = (done - searched) / max(rows.size, 1) * 1e9
+        self.row_ns = (done - searched) / max(ats.size, 1) * 1e9
         self.count += 1
         self._in_row, self._rebuilt_in_row = self._in_row + 1, 0
         self._cycle("refresh")
@@ -160,6 +156,7 @@ class Refresh:
         agent (they are loaded, or compiled, on their first call in a process: not a cost of
         the refresh)."""
         from biosteer.neighbours import tree_kernels as tk
+        from biosteer.simulate import large_list_kernels as ll
         from biosteer.simulate import large_refresh_kernels as rk
 
         one, at = np.zeros((1, position.shape[1])), np.zeros(1, dtype=np.int64)
@@ -168,6 +165,9 @@ class Refresh:
         rk.shrink_bounds(position[:0], strays.ref[:0], strays.centre, strays.shift, 0.0,
                          store.lists[:0], store.spill, store.spilled, store.rel, bound[:0], kq,
                          True, np.empty(0, np.bool_), 1)
-        rk.store_refreshed(ids[:0], np.empty((0, store.lists.shape[1]), ids.dtype), position,
+        rows = np.empty(0, dtype=np.int64)  # slots of the tree's order
+        ll.seed_limits(rows, position, store.lists, store.spill, store.spilled, store.rel,
+                       np.empty(0))
+        rk.store_refreshed(rows, np.empty((0, store.lists.shape[1]), ids.dtype), position,
                            store.lists, store.spill, store.spilled, store.rel, store.span, tier,
                            bound, expire, 1)

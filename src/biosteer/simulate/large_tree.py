@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -188,20 +188,31 @@ class TreeSearch:
         its last list (a rebuild of 10^6 mixed agents: see the commit that added it)."""
         from biosteer.simulate import large_list_kernels as ll
 
-        lists, rel = store.lists, store.rel
-        n, m = lists.shape
         marked = 0
-        limits = None
-        for t0 in range(0, n, TREE_BLOCK):
-            ats = np.arange(t0, min(n, t0 + TREE_BLOCK))
-            rows = self.order[ats]
-            if warm:  # read before the block's rows are written
-                limits = np.empty(ats.size)
-                ll.seed_limits(rows, self.position, lists, store.spill, store.spilled, rel,
-                               limits)
-            marked += int(ll.store_lists(rows, self.nearest(ats, m, limits), self.position,
-                                         lists, rel, store.span, tier, bound, nchunk))
+        for rows, found in self.warm_blocks(store.lists.shape[1], store, warm=warm):
+            marked += int(ll.store_lists(rows, found, self.position, store.lists, store.rel,
+                                         store.span, tier, bound, nchunk))
         return marked
+
+    def warm_blocks(self, m: int, store: Any, ats: Any = None, warm: bool = True
+                    ) -> Iterator[tuple[Any, Any]]:
+        """Blocks of ``TREE_BLOCK`` tree positions (of ``ats``, sorted, or of every one) as
+        (their slots, the ``m`` nearest of each); with ``warm`` each row's search starts within
+        its list in ``store`` (a ``CandidateLists``), read when the block is reached, so the
+        caller may write a block's rows before it asks for the next."""
+        from biosteer.simulate import large_list_kernels as ll
+
+        total = self.order.size if ats is None else ats.size
+        for t0 in range(0, total, TREE_BLOCK):
+            at = (np.arange(t0, min(total, t0 + TREE_BLOCK)) if ats is None
+                  else ats[t0:t0 + TREE_BLOCK])
+            rows = self.order[at]
+            limits = None
+            if warm:
+                limits = np.empty(at.size)
+                ll.seed_limits(rows, self.position, store.lists, store.spill, store.spilled,
+                               store.rel, limits)
+            yield rows, self.nearest(at, m, limits)
 
 
 def nearest_slots(position: NDArray[np.float64], ids: Any, k: int) -> Any:
