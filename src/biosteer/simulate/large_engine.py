@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from biosteer.geometry.state import AgentState
 from biosteer.laws.base import Controls, Diagnostic
 from biosteer.laws.keyed_normals import step_key
-from biosteer.laws.tva import TVAParams, group_diagnostics, tva_diagnostics
+from biosteer.laws.tva import TVAParams, group_diagnostics
 from biosteer.neighbours.grid import CELL_SCALE, Grid, adaptive_grid
 from biosteer.neighbours.knn import check_k
 from biosteer.neighbours.numba_cache import kernel_threads
@@ -338,6 +338,7 @@ class LargeTVA:
                           ) -> dict[str, float]:
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_kernels as lk
+        from biosteer.simulate import large_sums as ls
 
         n, d = self.n, self.dim
         k = self.params.k_at(self.time)
@@ -385,19 +386,21 @@ class LargeTVA:
             k, float(self.params.mu), float(self.params.fallback_tol), grid.cell_start,
             grid.cell_items, grid.cell_key, grid.table, spec.origin, spec.dims, spec.inv_h,
             spec.margin, self.curvature, keep, rows, chosen, theta, fallback, defined, extra,
-            noise_key, self.turning_sigma, gk.n_chunks(n))
-        sums = chunks.sum(axis=0)  # and the farthest stray from ref, measured on this state
-        strays.measured(self.steps_done, float(chunks[:, lk.N_SUMS - 1].max()))
+            noise_key, self.turning_sigma, ls.exact_grid(min(k + 1, n - 1), self._top_speed()),
+            ls.exact_sums(n), gk.n_chunks(n))
+        sums = chunks.sum(axis=0)  # and the farthest stray, measured on this state
+        strays.measured(self.steps_done, float(chunks[:, lk.STRAYED].max()))
+        contrast, tangents, velocity = ls.flock_sums(chunks, d, self._speed)
         # rescues are the visible part of lists running out: rebuild at n/256 in one step or
         # n/8 since the last rebuild (measured against n/32, n/2 and n/1024, n/32 on 10^6
         # agents, 2D/3D, uniform/clusters, 200 steps: see the commit that set them)
         self._rescued += float(sums[1])
         if sums[1] * REBUILD_STEP > n or self._rescued * REBUILD_TOTAL > n:
             self._stale = True
-        strays.drift[:d] = sums[6:6 + d] / n
+        strays.drift[:d] = velocity / n
         summary = {
-            "flock_contrast": float(sums[0]),
-            "polarization": float(np.linalg.norm(sums[3:3 + d] / n)),
+            "flock_contrast": contrast,
+            "polarization": float(np.linalg.norm(tangents / n)),
             "fallbacks": float(sums[2]),
             "unproven": float(sums[1]),
         }
@@ -406,6 +409,15 @@ class LargeTVA:
                           "defined": defined, "extra": extra, "summary": summary,
                           "agents": agents}
         return summary
+
+    def _top_speed(self) -> float:
+        """The law's terms' bound: the fastest speed, or 1 (one speed for all: a common
+        factor the kernel leaves out of its sums)."""
+        if self._speed.shape[0] != self.n:
+            return 1.0
+        if self._speed_fn is not None or self._vmax is None:
+            self._vmax = float(self._speed.max())
+        return self._vmax
 
     def advance(self) -> None:
         """Apply the current controls over one step of ``dt`` (exact step, in place)."""
@@ -440,34 +452,13 @@ class LargeTVA:
         """
         if not self._diag:
             raise RuntimeError("snapshot: call compute_controls(keep=True) first")
-        kept = self._diag["agents"]
+        from biosteer.simulate import large_subset as sub
+
         if agents is not None:
-            from biosteer.simulate.large_subset import subset_snapshot
-
-            return subset_snapshot(self, groups, self._check_agents(agents))
-        if kept is not None:
+            return sub.subset_snapshot(self, groups, self._check_agents(agents))
+        if self._diag["agents"] is not None:
             raise RuntimeError("snapshot: compute_controls kept only some agents")
-        from biosteer.simulate import large_kernels as lk
-
-        n, k, ids = self.n, self.k, self.ids
-        dg = self._diag
-        position = np.empty_like(self.position)
-        frame = np.empty((n, self.dim, self.dim))
-        speed = np.empty(n)
-        curvature = np.empty_like(self.curvature)
-        used = np.empty((n, self.params.k_max + 1), dtype=np.int64)
-        theta = np.empty(n)
-        fallback = np.empty(n, dtype=np.bool_)
-        defined = np.empty(n, dtype=np.bool_)
-        with kernel_threads(n):
-            lk.scatter_snapshot(ids, self.position, self.frame, self._speed, self.curvature,
-                                dg["chosen"], dg["extra"], dg["theta"], dg["fallback"],
-                                dg["defined"], position, frame, speed, curvature, used, theta,
-                                fallback, defined)
-        diagnostics = tva_diagnostics(used, fallback, defined, theta, float(theta.sum()), k)
-        if groups:
-            self._add_groups(diagnostics, None)
-        return AgentState(position, frame, speed, self.time), Controls(curvature, diagnostics)
+        return sub.flock_snapshot(self, groups)
 
     def _add_groups(self, diagnostics: dict[str, Diagnostic], agents: IntArray | None) -> None:
         from biosteer.neighbours import grid_kernels as gk

@@ -143,6 +143,7 @@ class LargeISM:
         """
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_ism_kernels as ik
+        from biosteer.simulate import large_sums as ls
 
         tva, p = self.tva, self.params
         inner = tva.compute_controls(keep=True)
@@ -166,8 +167,8 @@ class LargeISM:
                 tva.frame, tva.kernel_speed, tva.chosen, self.spin, kicks, self._kick,
                 float(p.coupling), self._decay, self._phi, self._psi, self.dt,
                 float(p.inertia), turning, tva.turning_sigma, tva.curvature, self._held,
-                self._theta, gk.n_chunks(n)).sum()
-        self._summary = {"flock_contrast": float(contrast),
+                self._theta, ls.exact_sums(n), gk.n_chunks(n)).sum(axis=0)
+        self._summary = {"flock_contrast": float(contrast[0] + contrast[1]),
                          "polarization": inner["polarization"],
                          "unproven": inner["unproven"]}
         self._kept = True

@@ -20,11 +20,12 @@ import numba as nb  # noqa: E402  (the cache folder must be set before numba is 
 
 from biosteer.simulate.large_frame_kernels import normals, tangent  # noqa: E402
 from biosteer.simulate.large_kernels import scatter_state_row  # noqa: E402
+from biosteer.simulate.large_sums import split  # noqa: E402
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, psi, dt,
-                 inertia, turning, sigma, curvature, held, theta, nchunk):
+                 inertia, turning, sigma, curvature, held, theta, grids, nchunk):
     """The ISM's spin step and curvature for every slot, given its K nearest.
 
     Parameters
@@ -42,11 +43,13 @@ def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, 
     curvature : (n, d - 1) float, 1/m, written; held : (n, d - 1), written: the spin the step
         started from (after the impulse), the ``spin`` diagnostic; theta : (n,), written: the
         contrast ``1 - x_i . x_N``.
+    grids : (4,) float, ``large_sums.exact_sums``: the contrast's sums exact.
     nchunk : int, work units.
 
     Returns
     -------
-    (nchunk,) float, the contrast summed over each chunk.
+    (nchunk, 2) float, the contrast summed over each chunk, on ``exact_sums``' two grids
+    (their sum is the flock's, the same bits in any order).
     """
     n, d = frame.shape[0], curvature.shape[1] + 1
     sp = 1 if speed.shape[0] == n else 0
@@ -55,9 +58,9 @@ def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, 
     turned = turning.shape[0] == n
     nchunk = max(min(n, nchunk), 1)
     per = (n + nchunk - 1) // nchunk
-    sums = np.zeros(nchunk)
+    sums = np.zeros((nchunk, 2))
     for ch in nb.prange(nchunk):
-        acc = 0.0
+        acc = left = 0.0
         for i in range(ch * per, min(n, (ch + 1) * per)):
             s0 = 0.0
             s1 = 0.0
@@ -102,8 +105,11 @@ def ism_controls(frame, speed, chosen, spin, kicks, kick, coupling, decay, phi, 
             if d == 3:
                 dot += t2 * (s2 / scale)
             theta[i] = 1.0 - dot
-            acc += theta[i]
-        sums[ch] = acc
+            on, rest = split(theta[i], grids[0], grids[1])  # exact: see ``exact_sums``
+            acc += on
+            left += rest
+        sums[ch, 0] = acc
+        sums[ch, 1] = left
     return sums
 
 

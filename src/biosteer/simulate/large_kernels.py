@@ -23,14 +23,17 @@ from biosteer.simulate.large_frame_kernels import (
 )
 from biosteer.simulate.large_list_kernels import DOWN32, decode, spill_row, store_row
 from biosteer.simulate.large_noise import keyed_normal
+from biosteer.simulate.large_sums import LANES, add_lanes
 
 configure_cache()
 
 import numba as nb  # noqa: E402  (the cache folder must be set before numba is imported)
 
 #: columns of the per-chunk sums of ``tva_controls``: contrast, failed lists, fallbacks,
-#: tangents (3), velocities (3), and (a maximum, not a sum) the farthest stray
-N_SUMS = 10
+#: tangents (3), velocities (3), (a maximum, not a sum) the farthest stray, then what the
+#: contrast and the tangents left on their first grid (see ``exact_sums``)
+N_SUMS = 14
+STRAYED = 9
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
@@ -168,7 +171,7 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                  expire, travel, k, mu, tol,
                  cell_start, cell_items, cell_key, table, origin, dims, inv_h, margin, curvature,
                  keep, rows, chosen,
-                 theta, fallback, defined, extra, noise_key, sigma, nchunk):
+                 theta, fallback, defined, extra, noise_key, sigma, big, grids, nchunk):
     """Exact neighbours from the candidate lists, and the TVA law (Algorithm 1), every slot.
 
     Parameters
@@ -217,12 +220,17 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
         ``with_turning_noise`` adds it, ``curvature + rate / speed``, ``xi`` the slot's
         agent's keyed normals (``large_noise.keyed_normal``), drawn here, where they are
         used: no array of them is written and read back.
+    big : float, the law's sums' grid (``large_sums.exact_grid`` of K + 1 terms bounded by
+        the fastest speed, or by 1 with one speed for all, which the sums then leave out):
+        each neighbour's term rounded to it, so a row's sums are the same bits in any order.
+    grids : (4,) float, the flock's sums' grids (``large_sums.exact_sums``).
     nchunk : int, work units.
 
     Returns
     -------
-    (nchunk, N_SUMS) float, per chunk (see ``N_SUMS``); the last column is the chunk's
-    largest ``delta_i`` (0 when ``ref`` is empty), the next step's ``dmax`` less its move.
+    (nchunk, N_SUMS) float, per chunk (see ``N_SUMS``, ``large_sums.flock_sums``); column
+    ``STRAYED`` is the chunk's largest ``delta_i`` (0 when ``ref`` is empty), the next step's
+    ``dmax`` less its move.
     """
     n, d = position.shape
     m = lists.shape[1]
@@ -251,11 +259,12 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
         seed = np.empty((1, kq), dtype=np.int64)
         no_stamp = np.empty(0, dtype=np.int32)
         no_key = np.empty((0, kq))
-        acc_contrast = 0.0
+        held_terms = np.empty((d + 1, LANES))
+        lanes = np.zeros((2 * d + 2, LANES))
         acc_fallback = 0.0
         n_unproven = 0.0
         strayed = 0.0
-        tan0 = tan1 = tan2 = vel0 = vel1 = vel2 = 0.0
+        vel0 = vel1 = vel2 = 0.0
         for i in range(i0, i1):
             x0 = position[i, 0]
             x1 = position[i, 1]
@@ -323,19 +332,29 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                 v0 = 0.0
                 v1 = 0.0
                 v2 = 0.0
-                scale = 0.0
+                # each term on a grid so fine that the sums are exact: the same bits in any
+                # order (``(x + big) - big``, see ``large_sums``); one speed for all is a
+                # common factor, left out
+                scale = 0.0 if sp else float(width)
                 for t in range(width):
                     j = sl[t]
-                    nu = speed[j] if sp else speed[0]
                     if d == 3:
                         f0, f1, f2 = tangent(frame, j)
-                        v0 += nu * f0
-                        v1 += nu * f1
-                        v2 += nu * f2
                     else:
-                        v0 += nu * frame[j, 0, 0]
-                        v1 += nu * frame[j, 0, 1]
-                    scale += nu
+                        f0 = frame[j, 0, 0]
+                        f1 = frame[j, 0, 1]
+                        f2 = 0.0
+                    if sp:
+                        nu = speed[j]
+                        v0 += (nu * f0 + big) - big
+                        v1 += (nu * f1 + big) - big
+                        v2 += (nu * f2 + big) - big
+                        scale += (nu + big) - big
+                    else:
+                        v0 += (f0 + big) - big
+                        v1 += (f1 + big) - big
+                        if d == 3:
+                            v2 += (f2 + big) - big
                 # sums, not means: the direction and the test ``norm <= tol * scale`` do
                 # not depend on the common factor (round-off aside), and each division is
                 # ~4 ns of a row (perf: 10^6 agents, 2D, 9 divisions in a row's chain)
@@ -377,14 +396,20 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                     xi = keyed_normal(noise_key, first + np.uint64(b))
                     curvature[i, b] = curvature[i, b] + xi * kick
             contrast = 1.0 - dot
-            acc_contrast += contrast
             acc_fallback += 1.0 if fell_back else 0.0
-            tan0 += t0
-            tan1 += t1
-            tan2 += t2
-            vel0 += nu_i * t0
-            vel1 += nu_i * t1
-            vel2 += nu_i * t2
+            # exact sums (see ``exact_sums``): the same bits in any order of the slots
+            u = (i - i0) % LANES
+            held_terms[0, u] = contrast
+            held_terms[1, u] = t0
+            held_terms[2, u] = t1
+            if d == 3:
+                held_terms[3, u] = t2
+            if u == LANES - 1 or i == i1 - 1:
+                add_lanes(held_terms, u + 1, d + 1, lanes, grids)
+            if sp:  # else the tangents' sum times the speed
+                vel0 += nu_i * t0
+                vel1 += nu_i * t1
+                vel2 += nu_i * t2
             r = rows[i] if some else i
             if keep and r >= 0:
                 if held and proven:
@@ -398,16 +423,19 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                 fallback[r] = fell_back
                 defined[r] = ok
                 extra[r] = sl[k] if width > k else -1
-        sums[ch, 0] = acc_contrast
+        # the lanes' sums on the grids: exact in any order; first grids, then the rests
+        for a in range(d + 1):
+            for part in range(2):
+                total = 0.0
+                for u in range(LANES):
+                    total += lanes[2 * a + part, u]
+                sums[ch, (0 if a == 0 else 2 + a) if part == 0 else 10 + a] = total
         sums[ch, 1] = n_unproven
         sums[ch, 2] = acc_fallback
-        sums[ch, 3] = tan0
-        sums[ch, 4] = tan1
-        sums[ch, 5] = tan2
         sums[ch, 6] = vel0
         sums[ch, 7] = vel1
         sums[ch, 8] = vel2
-        sums[ch, 9] = strayed
+        sums[ch, STRAYED] = strayed
     return sums
 
 

@@ -1,4 +1,5 @@
-"""A few agents' snapshot of a large flock, without unsorting it (``LargeTVA.snapshot``)."""
+"""Snapshots of a large flock (``LargeTVA.snapshot``): the whole flock's, in agent order, and
+a few agents', without unsorting it."""
 
 from __future__ import annotations
 
@@ -9,6 +10,33 @@ import numpy as np
 from biosteer.geometry.state import AgentState
 from biosteer.laws.base import Controls
 from biosteer.laws.tva import tva_diagnostics
+from biosteer.neighbours.numba_cache import kernel_threads
+
+
+def flock_snapshot(engine: Any, groups: bool) -> tuple[AgentState, Controls]:
+    """``engine.snapshot`` (a ``LargeTVA``) of the whole flock, in agent order."""
+    from biosteer.simulate import large_kernels as lk
+
+    n, k, ids, dg = engine.n, engine.k, engine.ids, engine._diag
+    position = np.empty_like(engine.position)
+    frame = np.empty((n, engine.dim, engine.dim))
+    speed = np.empty(n)
+    curvature = np.empty_like(engine.curvature)
+    used = np.empty((n, engine.params.k_max + 1), dtype=np.int64)
+    theta = np.empty(n)
+    fallback = np.empty(n, dtype=np.bool_)
+    defined = np.empty(n, dtype=np.bool_)
+    with kernel_threads(n):
+        lk.scatter_snapshot(ids, engine.position, engine.frame, engine.kernel_speed,
+                            engine.curvature, dg["chosen"], dg["extra"], dg["theta"],
+                            dg["fallback"], dg["defined"], position, frame, speed, curvature,
+                            used, theta, fallback, defined)
+    # the flock's contrast as the step summed it (exact: see ``large_sums``)
+    diagnostics = tva_diagnostics(used, fallback, defined, theta,
+                                  float(dg["summary"]["flock_contrast"]), k)
+    if groups:
+        engine._add_groups(diagnostics, None)
+    return AgentState(position, frame, speed, engine.time), Controls(curvature, diagnostics)
 
 
 def subset_snapshot(engine: Any, groups: bool, agents: Any) -> tuple[AgentState, Controls]:
