@@ -108,7 +108,7 @@ class LargeTVA:
         self.list_size, self._search = list_size, SearchChoice(list_search)
         self.n, self.dim = n, initial.dim
         self._speed_fn: SpeedFn | None = None if speed is None else as_speed_fn(speed, n, dt)
-        self._vmax: float | None = None
+        self._vmax: tuple[int, float] | None = None  # (step, the fastest speed then)
         self.t0, self.steps_done = float(initial.time), 0
         def take(values: Any) -> FloatArray:
             array = np.ascontiguousarray(values, dtype=np.float64)
@@ -413,11 +413,13 @@ class LargeTVA:
     def _top_speed(self) -> float:
         """The law's terms' bound: the fastest speed, or 1 (one speed for all: a common
         factor the kernel leaves out of its sums)."""
-        if self._speed.shape[0] != self.n:
-            return 1.0
-        if self._speed_fn is not None or self._vmax is None:
-            self._vmax = float(self._speed.max())
-        return self._vmax
+        return 1.0 if self._speed.shape[0] != self.n else self._fastest()
+
+    def _fastest(self) -> float:
+        """The fastest agent's speed now, m/s (taken again when a speed function moves it)."""
+        if self._vmax is None or (self._speed_fn is not None and self._vmax[0] != self.steps_done):
+            self._vmax = (self.steps_done, float(self._speed.max()))
+        return self._vmax[1]
 
     def advance(self) -> None:
         """Apply the current controls over one step of ``dt`` (exact step, in place)."""
@@ -428,9 +430,7 @@ class LargeTVA:
         from biosteer.neighbours import grid_kernels as gk
         from biosteer.simulate import large_step_kernels as sk
 
-        if self._speed_fn is not None or self._vmax is None:
-            self._vmax = float(self._speed.max())
-        self.strays.advance(self.steps_done, self._vmax, self.dt)
+        self.strays.advance(self.steps_done, self._fastest(), self.dt)
         sk.exact_step_inplace(self.position, self.frame, self._speed, self.curvature, self.dt,
                               gk.n_chunks(self.n))
         self.steps_done += 1

@@ -77,7 +77,9 @@ def add_lanes(held, count, terms, lanes, grids):
 
 def flock_sums(chunks: Any, d: int, speed: Any) -> tuple[float, Any, Any]:
     """From ``tva_controls``' chunk sums: the flock's contrast, its tangents' sum (d,) and
-    its velocities' (d,) (with one speed for all, that speed times the tangents')."""
+    its velocities' (d,) (with one speed for all, that speed times the tangents'; else a
+    plain sum, not exact: it only moves the proofs' common shift, which any value keeps
+    valid)."""
     sums = chunks.sum(axis=0)  # each column on its grid: exact in any order
     tangents = sums[3:3 + d] + sums[11:11 + d]
     velocity = speed[0] * tangents if speed.shape[0] == 1 else sums[6:6 + d]
