@@ -9,7 +9,8 @@ and the flock's summaries are the same bits with any lists, any upkeep and any t
 (``tests/test_large_reproducible.py``). The law's terms lose at most half a step, ~2^-49 of
 the largest (the float sums they replace lost ~2^-53 at each addition); the flock's are
 split over two grids (``exact_sums``), to ~2^-60 of a term. Cost, 10^6 agents stepped in turn
-with the unrounded sums (same process): 2D +3-5 %, 3D +1-3 %.
+with the unrounded sums (same process, load 1-1.9): 2D +2.6-5.9 %, 3D +1-4.7 %, clustered
+flocks +2-5 %.
 """
 
 from __future__ import annotations
