@@ -57,15 +57,22 @@ def best(run: Callable[[], object], repeat: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, default=8)
+    parser.add_argument("--k", type=int, default=None,
+                        help="TVA's K nearest (default: 3, or robots - 1 if fewer robots)")
     parser.add_argument("--seconds", type=float, default=60.0, help="simulated s per run")
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
+    if args.robots < 2:
+        parser.error(f"--robots: must be >= 2 (TVA steers by the others), got {args.robots}")
+    k = min(3, args.robots - 1) if args.k is None else args.k
+    if not 1 <= k <= args.robots - 1:
+        parser.error(f"--k: must be between 1 and robots - 1 = {args.robots - 1}, got {k}")
     import mujoco
 
     config = TestbedConfig(backend="mujoco")
     position, heading = start(args.robots, 1)
     ticks = round(args.seconds * config.rate_hz)
-    law = make_tva(TVAParams(k=3, mu=1.0))
+    law = make_tva(TVAParams(k=k, mu=1.0))
     controller = ControllerConfig(speed=0.06)
 
     # a rigid formation on parallel 1.2 m circles: no contacts, the steady cost
@@ -109,7 +116,8 @@ def main() -> None:
     print(
         f"{args.robots} robots x {len(sweep.spec.sonar_angles)} sonars, "
         f"{config.rate_hz:g} Hz control, physics step {config.mujoco.timestep * 1e3:g} ms "
-        f"({sweep.substeps} per tick), {args.seconds:g} s simulated, best of {args.repeat}"
+        f"({sweep.substeps} per tick), {args.seconds:g} s simulated, best of {args.repeat}, "
+        f"TVA K = {k}"
     )
     print(f"{'run':<28}{'wall s':>10}{'real-time factor':>20}")
     for name, wall in rows:
