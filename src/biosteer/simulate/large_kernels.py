@@ -23,7 +23,7 @@ from biosteer.simulate.large_frame_kernels import (
 )
 from biosteer.simulate.large_list_kernels import DOWN32, decode, spill_row, store_row
 from biosteer.simulate.large_noise import keyed_normal
-from biosteer.simulate.large_sums import LANES, add_lanes
+from biosteer.simulate.large_sums import LANES, REST, add_lanes
 
 configure_cache()
 
@@ -348,7 +348,8 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                         nu = speed[j]
                         v0 += (nu * f0 + big) - big
                         v1 += (nu * f1 + big) - big
-                        v2 += (nu * f2 + big) - big
+                        if d == 3:
+                            v2 += (nu * f2 + big) - big
                         scale += (nu + big) - big
                     else:
                         v0 += (f0 + big) - big
@@ -429,7 +430,7 @@ def tva_controls(position, frame, speed, ids, lists, spill, spilled, rel, tier, 
                 total = 0.0
                 for u in range(LANES):
                     total += lanes[2 * a + part, u]
-                sums[ch, (0 if a == 0 else 2 + a) if part == 0 else 10 + a] = total
+                sums[ch, (0 if a == 0 else 2 + a) if part == 0 else REST + a] = total
         sums[ch, 1] = n_unproven
         sums[ch, 2] = acc_fallback
         sums[ch, 6] = vel0

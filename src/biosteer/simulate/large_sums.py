@@ -58,6 +58,9 @@ def split(x, big, fine):
 
 #: rows whose flock terms are held before they are added, a lane each (see ``add_lanes``)
 LANES = 64
+#: ``tva_controls``' chunk-sum column of the contrast's rest (see ``split``), followed by the
+#: tangents' (their first-grid parts are in columns 0 and 3-5)
+REST = 10
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
@@ -70,10 +73,9 @@ def add_lanes(held, count, terms, lanes, grids):
         big = grids[0] if a == 0 else grids[2]
         fine = grids[1] if a == 0 else grids[3]
         for u in range(count):
-            x = held[a, u]
-            coarse = (x + big) - big
+            coarse, rest = split(held[a, u], big, fine)
             lanes[2 * a, u] += coarse
-            lanes[2 * a + 1, u] += ((x - coarse) + fine) - fine
+            lanes[2 * a + 1, u] += rest
 
 
 def flock_sums(chunks: Any, d: int, speed: Any) -> tuple[float, Any, Any]:
@@ -82,6 +84,6 @@ def flock_sums(chunks: Any, d: int, speed: Any) -> tuple[float, Any, Any]:
     plain sum, not exact: it only moves the proofs' common shift, which any value keeps
     valid)."""
     sums = chunks.sum(axis=0)  # each column on its grid: exact in any order
-    tangents = sums[3:3 + d] + sums[11:11 + d]
+    tangents = sums[3:3 + d] + sums[REST + 1:REST + 1 + d]
     velocity = speed[0] * tangents if speed.shape[0] == 1 else sums[6:6 + d]
-    return float(sums[0] + sums[10]), tangents, velocity
+    return float(sums[0] + sums[REST]), tangents, velocity
